@@ -1,0 +1,36 @@
+"""The tactile simulation suite: ``make(task, **options)`` and ``list_tasks()``.
+
+Each task family lives in its own module and registers its tasks at import time; those modules
+import their simulator (robosuite, Gymnasium-Robotics) only inside the factories, so importing
+``vitas.envs`` is cheap.
+
+Observation of one environment step (before frame stacking), a dict:
+  "rgb"      uint8   [H, W, 3]          one camera frame (H = W = image_size, default 64)
+  "tactile"  float32 [P*C, 32, 32]      P pads of C channels (pad-major: pad 0's C channels first)
+  "proprio"  float32 [D]                where the task has it
+``info["is_success"]`` is a bool on every step.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+from vitas.envs.registry import TaskInfo, list_tasks, make, register_task, resolve_options, task_info
+
+# Task families register themselves on import (each keeps its simulator import lazy).
+for _family in ("vitas.envs.insertion", "vitas.envs.robosuite_tasks", "vitas.envs.hand"):
+    try:
+        __import__(_family)
+    except ModuleNotFoundError as _e:  # a family module not written yet
+        if _e.name != _family:
+            raise
+
+
+def _gym_entry(task: str, **options: Any) -> gym.Env:
+    """Entry point behind the gymnasium ids ``vitas/<task>-v0``."""
+    return make(task, **options)
+
+
+__all__ = ["TaskInfo", "list_tasks", "make", "register_task", "resolve_options", "task_info"]
