@@ -1,0 +1,73 @@
+"""The method contract: encoders + policy feature + the method's own named auxiliary losses.
+
+The trainers (PPO in ``vitas.rl``, Diffusion Policy in ``vitas.il``) know nothing method-specific:
+they call ``method.encode(obs)`` for acting and ``method(obs, info)`` once per minibatch, add
+``sum(out.losses.values())`` to their policy loss, and log ``out.metrics`` under ``losses/<name>``.
+
+Observation batches are dicts of tensors on the method's device (see ``vitas.spec``):
+  rgb uint8 [B, F, H, W, 3], tactile float32 [B, F, P*C, Ht, Wt], proprio float32 [B, F, D].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from vitas.spec import ObsSpec
+
+
+@dataclass
+class BatchInfo:
+    """What a method may know about a minibatch besides the observations."""
+
+    update_index: int = 1  # 1-based minibatch update counter; drives the T_switch phases (Eq. 4)
+    env_index: Tensor | None = None  # [B] long: which environment each sample came from
+    time_step: Tensor | None = None  # [B] long: step index within its episode
+    episode_id: Tensor | None = None  # [B] long: episode counter of that environment
+
+
+@dataclass
+class MethodOutput:
+    """Result of one training forward pass of a method.
+
+    features: [B, feature_dim] policy features (gradients flow into the encoders).
+    losses:   named scalar loss terms, already weighted; the trainer minimises their sum.
+              Names start with ``loss_`` (e.g. ``loss_con``, ``loss_recon``, ``loss_kl``).
+    metrics:  named scalars for logging only (unweighted copies ``raw_loss_*``, accuracies...).
+    """
+
+    features: Tensor
+    losses: dict[str, Tensor] = field(default_factory=dict)
+    metrics: dict[str, Tensor] = field(default_factory=dict)
+
+    @property
+    def total_aux_loss(self) -> Tensor:
+        if not self.losses:
+            return self.features.new_zeros(())
+        return torch.stack(list(self.losses.values())).sum()
+
+
+class Method(nn.Module):
+    """Base class of every representation method. Subclasses set ``feature_dim``."""
+
+    name: str = "base"
+    feature_dim: int
+
+    def __init__(self, spec: ObsSpec) -> None:
+        super().__init__()
+        self.spec = spec
+
+    def encode(self, obs: dict[str, Tensor]) -> Tensor:
+        """Policy features [B, feature_dim] for acting (no auxiliary losses)."""
+        raise NotImplementedError
+
+    def forward(self, obs: dict[str, Tensor], info: BatchInfo) -> MethodOutput:  # noqa: D401
+        """Features plus named auxiliary losses, from ONE encoder forward pass."""
+        raise NotImplementedError
+
+    def config_dict(self) -> dict[str, Any]:
+        """JSON-serialisable constructor arguments (saved in run folders / checkpoints)."""
+        return {}
