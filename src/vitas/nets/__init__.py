@@ -1,0 +1,1 @@
+"""Neural network building blocks: vision / tactile encoders and the CVAE."""
