@@ -77,6 +77,10 @@ class ViTaSConfig:
     """append the flattened proprioception to the policy feature when the task has it"""
     tc_window: int = 2
     """time-contrastive ablation: positives within +-tc_window steps of the same episode"""
+    projection: bool = True
+    """contrast per-modality projections g(x) = BatchNorm(Linear(x)) of the embeddings instead
+    of the raw embeddings (SimCLR-style head; removes the batch's common mode, without which
+    freshly initialised image embeddings are all nearly parallel and L_CON cannot start)"""
 
     def __post_init__(self) -> None:
         def bad(name: str, allowed: str) -> ValueError:
@@ -150,6 +154,13 @@ class ViTaSRepresentation(Method):
             CVAE(n_mod * d, h, cfg.latent_dim, size=cfg.cvae_size) if cfg.use_cvae else None
         )
         self.contrastive = cfg.lam > 0 and cfg.use_tactile
+        # contrastive projection heads (one per modality; each belongs to its modality's side,
+        # so a frozen phase freezes its head too). Not used for the policy features.
+        self.proj_v: nn.Module = nn.Identity()
+        self.proj_t: nn.Module = nn.Identity()
+        if self.contrastive and cfg.projection:
+            self.proj_v = nn.Sequential(nn.Linear(d, d), nn.BatchNorm1d(d))
+            self.proj_t = nn.Sequential(nn.Linear(d, d), nn.BatchNorm1d(d))
 
     # -- encoders -------------------------------------------------------------------------------
     def embed(self, obs: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
@@ -160,6 +171,13 @@ class ViTaSRepresentation(Method):
         v = self.vision(obs["rgb"])
         t = self.tactile(obs["tactile"]) if self.tactile is not None else None
         return v, t
+
+    def contrastive_embeddings(self, obs: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """The spaces L_CON compares: projected vision and tactile embeddings, [B, D] each."""
+        v, t = self.embed(obs)
+        if t is None:
+            raise ValueError("no tactile embedding (use_tactile=False)")
+        return self.proj_v(v), self.proj_t(t)
 
     def _features(self, obs: dict[str, Tensor], v: Tensor, t: Tensor | None) -> Tensor:
         parts = [v] if t is None else [v, t]
@@ -187,6 +205,7 @@ class ViTaSRepresentation(Method):
         """L_CON for this update (Eq. 4) and the phase u used. v, t: [B, D]."""
         cfg = self.config
         u = phase(info.update_index, cfg.t_switch)
+        v, t = self.proj_v(v), self.proj_t(t)
         if cfg.variant == "released":  # both directions, every update, nothing frozen
             loss = 0.5 * (
                 soft_fusion_contrastive(v, t, v.detach(), cfg.k, cfg.tau)

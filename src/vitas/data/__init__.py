@@ -1,0 +1,1 @@
+"""Data sets: the synthetic paired visuo-tactile data set (tests, demo)."""

@@ -1,0 +1,116 @@
+"""Known-answer tests of the soft fusion contrastive loss (Eqs. 1-4) and the phase schedule."""
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from vitas.losses import info_nce, phase, soft_fusion_contrastive, topk_positive_mask
+
+
+def loop_reference(anchor, candidates, mining, k, tau):
+    """Direct loop implementation of the issue's definition."""
+    a = [x / x.norm() for x in anchor]
+    c = [x / x.norm() for x in candidates]
+    m = [x / x.norm() for x in mining]
+    b = len(a)
+    total = 0.0
+    for i in range(b):
+        sims = [float(m[i] @ m[j]) for j in range(b)]
+        sims[i] = math.inf  # the sample itself is always a positive
+        pos = sorted(range(b), key=lambda j: -sims[j])[:k]
+        logits = [float(a[i] @ c[j]) / tau for j in range(b)]
+        num = sum(math.exp(logits[j]) for j in pos)
+        den = sum(math.exp(x) for x in logits)
+        total += -math.log(num / den)
+    return total / b
+
+
+@pytest.mark.parametrize("k", [1, 3, 7])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_matches_loop_reference(k, seed):
+    g = torch.Generator().manual_seed(seed)
+    a, c, m = (torch.randn(9, 5, generator=g, dtype=torch.float64) for _ in range(3))
+    got = soft_fusion_contrastive(a, c, m, k=k, tau=0.3).item()
+    assert got == pytest.approx(loop_reference(a, c, m, k, 0.3), rel=1e-9)
+
+
+def test_k1_is_infonce_and_kB_is_zero():
+    g = torch.Generator().manual_seed(3)
+    a, c, m = (torch.randn(16, 8, generator=g) for _ in range(3))
+    tau = 0.1
+    logits = F.normalize(a, dim=1) @ F.normalize(c, dim=1).T / tau
+    expected = F.cross_entropy(logits, torch.arange(16))
+    torch.testing.assert_close(soft_fusion_contrastive(a, c, m, 1, tau), expected)
+    torch.testing.assert_close(info_nce(a, c, tau), expected)
+    assert soft_fusion_contrastive(a, c, m, 16, tau).abs().item() < 1e-6
+
+
+def test_topk_mask_contains_self_and_k_per_row():
+    m = torch.randn(10, 4)
+    mask = topk_positive_mask(m, 4)
+    assert mask.diagonal().all() and (mask.sum(1) == 4).all()
+    # duplicates: self is still a positive
+    dup = torch.ones(6, 3)
+    assert topk_positive_mask(dup, 1).diagonal().all()
+
+
+def test_positives_follow_mining_similarity():
+    # two clusters in mining space: with k = cluster size the positives are exactly the cluster
+    mining = torch.cat([torch.tensor([[1.0, 0.0]]).repeat(3, 1), torch.tensor([[0.0, 1.0]]).repeat(3, 1)])
+    mining = mining + 0.01 * torch.randn(6, 2)
+    mask = topk_positive_mask(mining, 3)
+    expected = torch.block_diag(torch.ones(3, 3), torch.ones(3, 3)).bool()
+    assert torch.equal(mask, expected)
+
+
+def test_no_gradient_through_mining():
+    a, c = torch.randn(8, 4, requires_grad=True), torch.randn(8, 4, requires_grad=True)
+    m = torch.randn(8, 4, requires_grad=True)
+    soft_fusion_contrastive(a, c, m, 3, 0.1).backward()
+    assert m.grad is None or torch.count_nonzero(m.grad) == 0
+    assert torch.count_nonzero(a.grad) > 0 and torch.count_nonzero(c.grad) > 0
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"k": 0}, "k must be"),
+        ({"k": 9}, "k must be"),
+        ({"tau": 0.0}, "tau must be"),
+        ({"tau": -1.0}, "tau must be"),
+    ],
+)
+def test_bad_numbers(kwargs, match):
+    a, c, m = (torch.randn(8, 4) for _ in range(3))
+    args = {"k": 2, "tau": 0.1, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        soft_fusion_contrastive(a, c, m, **args)
+
+
+def test_bad_shapes_and_nan():
+    a = torch.randn(8, 4)
+    with pytest.raises(ValueError, match="candidates"):
+        soft_fusion_contrastive(a, torch.randn(8, 5), a, 2, 0.1)
+    with pytest.raises(ValueError, match="mining"):
+        soft_fusion_contrastive(a, a, torch.randn(7, 4), 2, 0.1)
+    with pytest.raises(ValueError, match="anchor"):
+        soft_fusion_contrastive(torch.randn(8), a, a, 2, 0.1)
+    bad = a.clone()
+    bad[2, 1] = float("nan")
+    with pytest.raises(ValueError, match="anchor contains non-finite"):
+        soft_fusion_contrastive(bad, a, a, 2, 0.1)
+    with pytest.raises(ValueError, match="mining contains non-finite"):
+        soft_fusion_contrastive(a, a, bad, 2, 0.1)
+
+
+def test_phase_schedule_eq4():
+    assert [phase(i, 1) for i in range(1, 7)] == [1, 0, 1, 0, 1, 0]
+    assert [phase(i, 2) for i in range(1, 9)] == [1, 1, 0, 0, 1, 1, 0, 0]
+    assert [phase(i, 3) for i in range(1, 10)] == [1, 1, 1, 0, 0, 0, 1, 1, 1]
+    for bad in (0, -1):
+        with pytest.raises(ValueError, match="update_index"):
+            phase(bad, 2)
+    with pytest.raises(ValueError, match="t_switch"):
+        phase(1, 0)

@@ -1,0 +1,188 @@
+"""The ViTaS representation: phases and gradients, CVAE, named losses, learning check."""
+
+import pytest
+import torch
+
+from vitas.data.synthetic import make_paired_dataset, retrieval_accuracy
+from vitas.methods import BatchInfo, build_method
+from vitas.nets.cvae import CVAE, kl_standard_normal
+from vitas.representation import ViTaSConfig, ViTaSRepresentation
+from vitas.spec import ObsSpec
+
+SPEC = ObsSpec(rgb=(2, 64, 64, 3), tactile=(2, 6, 32, 32), proprio=(2, 5))
+
+
+def batch(b=12, spec=SPEC, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    obs = {
+        "rgb": torch.randint(0, 256, (b, *spec.rgb), generator=g, dtype=torch.uint8),
+        "tactile": torch.rand(b, *spec.tactile, generator=g),
+    }
+    if spec.proprio:
+        obs["proprio"] = torch.rand(b, *spec.proprio, generator=g)
+    return obs
+
+
+def grad_norms(module):
+    return sum(p.grad.abs().sum().item() for p in module.parameters() if p.grad is not None)
+
+
+@pytest.mark.parametrize("variant", ["paper", "intra"])
+def test_frozen_encoder_gets_zero_con_gradient(variant):
+    torch.manual_seed(0)
+    rep = ViTaSRepresentation(SPEC, ViTaSConfig(encoder_size="small", k=3, t_switch=2, variant=variant))
+    obs = batch()
+    for update_index, trained, frozen in [(1, "tactile", "vision"), (3, "vision", "tactile")]:
+        rep.zero_grad(set_to_none=True)
+        out = rep(obs, BatchInfo(update_index=update_index))
+        assert out.metrics["phase"].item() == (1 if trained == "tactile" else 0)
+        out.losses["loss_con"].backward()
+        enc = {"vision": [rep.vision, rep.proj_v], "tactile": [rep.tactile, rep.proj_t]}
+        assert sum(grad_norms(m) for m in enc[frozen]) == 0.0
+        assert grad_norms(enc[trained][0]) > 0.0
+        assert grad_norms(rep.cvae) == 0.0
+
+
+def test_released_variant_trains_both():
+    rep = build_method("vitas-released", SPEC, encoder_size="small")
+    assert (rep.config.k, rep.config.lam, rep.config.mu) == (5, 0.1, 0.01)
+    rep(batch(), BatchInfo(update_index=1)).losses["loss_con"].backward()
+    assert grad_norms(rep.vision) > 0 and grad_norms(rep.tactile) > 0
+
+
+def test_cvae_sends_gradient_into_both_encoders():
+    rep = ViTaSRepresentation(SPEC, ViTaSConfig(encoder_size="small", cvae_size="small", lam=0.0))
+    out = rep(batch(), BatchInfo(update_index=1))
+    assert set(out.losses) == {"loss_recon", "loss_kl"}
+    (out.losses["loss_recon"] + out.losses["loss_kl"]).backward()
+    assert grad_norms(rep.vision) > 0 and grad_norms(rep.tactile) > 0
+
+
+def test_named_losses_are_weighted_copies():
+    cfg = ViTaSConfig(encoder_size="small", cvae_size="small", k=3, lam=0.7, mu=0.2)
+    rep = ViTaSRepresentation(SPEC, cfg)
+    torch.manual_seed(1)
+    out = rep(batch(), BatchInfo(update_index=1))
+    assert set(out.losses) == {"loss_con", "loss_recon", "loss_kl"}
+    torch.testing.assert_close(out.losses["loss_con"], 0.7 * out.metrics["raw_loss_con"])
+    torch.testing.assert_close(out.losses["loss_recon"], 0.2 * out.metrics["raw_loss_recon"])
+    torch.testing.assert_close(out.losses["loss_kl"], 0.2 * out.metrics["raw_loss_kl"])
+    assert out.features.shape == (12, 2 * 128 + 2 * 5) == (12, rep.feature_dim)
+    torch.testing.assert_close(out.features, rep.encode(batch()))
+
+
+def test_one_encoder_forward_per_update():
+    rep = ViTaSRepresentation(SPEC, ViTaSConfig(encoder_size="small", cvae_size="small", k=3))
+    calls = {"v": 0, "t": 0}
+    rep.vision.register_forward_hook(lambda *a: calls.__setitem__("v", calls["v"] + 1))
+    rep.tactile.register_forward_hook(lambda *a: calls.__setitem__("t", calls["t"] + 1))
+    rep(batch(), BatchInfo(update_index=1))
+    assert calls == {"v": 1, "t": 1}
+
+
+def test_cvae_kl_zero_shapes_and_prior_decoding():
+    assert kl_standard_normal(torch.zeros(4, 8), torch.zeros(4, 8)).item() == 0.0
+    # known value: KL(N(1, e^0) || N(0,1)) = 0.5 per dim
+    assert kl_standard_normal(torch.ones(3, 4), torch.zeros(3, 4)).item() == pytest.approx(2.0)
+    cvae = CVAE(cond_in=20, image_size=64, latent_dim=8, size="small")
+    frame, c = torch.rand(5, 3, 64, 64), torch.randn(5, 20)
+    recon, mu, logvar = cvae(frame, c)
+    assert recon.shape == (5, 3, 64, 64) and mu.shape == logvar.shape == (5, 8)
+    sample = cvae.sample(c)
+    assert sample.shape == (5, 3, 64, 64) and 0 <= sample.min() and sample.max() <= 1
+    rep = ViTaSRepresentation(SPEC, ViTaSConfig(encoder_size="small", cvae_size="small"))
+    assert rep.reconstruct(batch(3), from_prior=True).shape == (3, 3, 64, 64)
+
+
+def test_ablations_change_what_they_say():
+    no_t = build_method("vitas-no-tactile", SPEC, encoder_size="small")
+    assert no_t.tactile is None and "loss_con" not in no_t(batch(), BatchInfo()).losses
+    assert no_t.feature_dim == 128 + 10
+    assert build_method("vitas-no-cvae", SPEC).cvae is None
+    assert "loss_con" not in build_method("vitas-no-contrastive", SPEC)(batch(), BatchInfo()).losses
+    uni = build_method("vitas-unified", SPEC, encoder_size="small")
+    assert uni.vision is None and uni.unified_encoder is not None
+    assert uni(batch(), BatchInfo()).features.shape == (12, 266)
+
+
+def test_time_contrastive_positives_are_temporal_neighbours():
+    rep = build_method("vitas-time-contrastive", SPEC, encoder_size="small", tc_window=1)
+    env = torch.tensor([0, 0, 0, 0, 1, 1])
+    ts = torch.tensor([0, 1, 2, 5, 1, 2])
+    ep = torch.tensor([0, 0, 0, 0, 0, 0])
+    pos = rep._temporal_positives(BatchInfo(1, env, ts, ep), 6, torch.device("cpu"))
+    expected = torch.tensor([
+        [1, 1, 0, 0, 0, 0], [1, 1, 1, 0, 0, 0], [0, 1, 1, 0, 0, 0],
+        [0, 0, 0, 1, 0, 0], [0, 0, 0, 0, 1, 1], [0, 0, 0, 0, 1, 1],
+    ]).bool()
+    assert torch.equal(pos, expected)
+    with pytest.raises(ValueError, match="variant='time' needs"):
+        rep(batch(6), BatchInfo(update_index=1))
+
+
+def test_gripper_hand_and_real_sensor_specs():
+    for spec in [
+        ObsSpec(rgb=(4, 64, 64, 3), tactile=(4, 3, 32, 32), proprio=(4, 48)),  # hand canvas
+        ObsSpec(rgb=(4, 64, 64, 3), tactile=(4, 2, 16, 16), tactile_channels=1),  # 2 real pads
+    ]:
+        rep = build_method("vitas", spec, encoder_size="small", cvae_size="small", k=2)
+        out = rep(batch(4, spec), BatchInfo(update_index=1))
+        assert out.features.shape[0] == 4 and all(torch.isfinite(v) for v in out.losses.values())
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [({"k": 0}, "k=0"), ({"tau": 0}, "tau=0"), ({"variant": "x"}, "variant='x'"),
+     ({"t_switch": 0}, "t_switch=0"), ({"encoder_size": "huge"}, "encoder_size='huge'"),
+     ({"lam": -1.0}, "lam=-1.0")],
+)
+def test_bad_config(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ViTaSConfig(**kwargs)
+
+
+def test_bad_method_option_and_k_above_batch():
+    with pytest.raises(ValueError, match="unknown option"):
+        build_method("vitas", SPEC, kk=3)
+    rep = build_method("vitas", SPEC, encoder_size="small", k=20)
+    with pytest.raises(ValueError, match="k must be"):
+        rep(batch(8), BatchInfo(update_index=1))
+
+
+def test_learning_check_on_synthetic_pairs():
+    """L_CON alone: vision->touch top-1 retrieval on held-out pairs far above chance (1/128);
+    L_VAE alone falls.
+
+    Threshold 0.15 (19x chance). 75 updates with T_switch=25 end on a tactile-training phase;
+    measured 0.31-0.66 over seeds 0-2 (retrieval dips while the vision encoder is moving)."""
+    torch.manual_seed(0)
+    torch.set_num_threads(2)
+    spec = ObsSpec(rgb=(1, 64, 64, 3), tactile=(1, 6, 32, 32))
+    train, test = make_paired_dataset(1024, seed=0), make_paired_dataset(128, seed=1)
+    rep = build_method("vitas", spec, encoder_size="small", use_cvae=False, t_switch=25)
+    opt = torch.optim.Adam(rep.parameters(), 1e-3)
+    rep.eval()
+    before = retrieval_accuracy(*rep.contrastive_embeddings(test))
+    rep.train()
+    for i in range(1, 76):
+        idx = torch.randint(0, 1024, (128,))
+        out = rep({k: x[idx] for k, x in train.items()}, BatchInfo(update_index=i))
+        opt.zero_grad()
+        out.total_aux_loss.backward()
+        opt.step()
+    rep.eval()
+    after = retrieval_accuracy(*rep.contrastive_embeddings(test))
+    assert before < 0.05
+    assert after >= 0.15, f"retrieval {after:.3f} (chance 0.008)"
+
+    vae = build_method("vitas", spec, encoder_size="small", cvae_size="small", lam=0.0)
+    opt = torch.optim.Adam(vae.parameters(), 1e-3)
+    losses = []
+    for i in range(1, 61):
+        idx = torch.randint(0, 1024, (64,))
+        out = vae({k: x[idx] for k, x in train.items()}, BatchInfo(update_index=i))
+        opt.zero_grad()
+        out.total_aux_loss.backward()
+        opt.step()
+        losses.append(out.metrics["raw_loss_recon"].item() + out.metrics["raw_loss_kl"].item())
+    assert sum(losses[-10:]) / 10 < 0.5 * sum(losses[:10]) / 10

@@ -1,0 +1,273 @@
+"""robosuite task family: contract, tactile pads, scripted lift expert, options, resets.
+
+Default part: ~30-50 s on a loaded 2-core machine (robosuite import ~1.5 s, each env build
+0.2-1 s, each step 10-40 ms). Slow part: success rates over more seeds and the lift variants.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from vitas.envs import make, task_info
+from vitas.envs.robosuite_tasks import (
+    LIGHT_SUFFIX,
+    TASKS,
+    RobosuiteOptions,
+    scripted_lift_action,
+)
+
+# task -> (pads P, action dim, proprio dim)
+EXPECTED = {
+    "lift": (2, 7, 9),
+    "lift-cap": (2, 7, 9),
+    "lift-can": (2, 7, 9),
+    "door": (2, 6, 9),
+    "dual-arm-lift": (4, 14, 18),
+    "stack": (2, 7, 9),
+    "wipe": (2, 6, 7),
+    "assembly": (2, 7, 9),
+}
+
+
+@pytest.fixture(scope="module")
+def lift_env():
+    env = make("lift")
+    yield env
+    env.close()
+
+
+def test_all_tasks_registered_in_family():
+    assert set(TASKS) == set(EXPECTED)
+    for name, task in TASKS.items():
+        info = task_info(name)
+        assert info.family == "robosuite"
+        assert info.defaults["max_episode_steps"] == task.horizon
+        assert info.defaults["image_size"] == 64 and info.defaults["render_camera"] is True
+
+
+def test_module_import_does_not_import_robosuite():
+    code = (
+        "import sys, vitas.envs, vitas.envs.robosuite_tasks; "
+        "assert 'robosuite' not in sys.modules, 'robosuite imported at module import'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+@pytest.mark.parametrize("task", list(EXPECTED))
+def test_task_contract(task):
+    pads, n_act, n_prop = EXPECTED[task]
+    env = make(task)
+    try:
+        assert env.tactile_channels == 3
+        assert env.action_space == gym.spaces.Box(-1.0, 1.0, (n_act,), np.float32)
+        obs, info = env.reset(seed=0)
+        assert info["is_success"] is False
+        rng = np.random.default_rng(0)
+        for _ in range(3):
+            obs, reward, terminated, truncated, info = env.step(rng.uniform(-0.3, 0.3, n_act))
+            assert isinstance(info["is_success"], bool)
+            assert isinstance(reward, float) and np.isfinite(reward)
+            assert isinstance(terminated, bool) and isinstance(truncated, bool)
+        assert obs["rgb"].shape == (64, 64, 3) and obs["rgb"].dtype == np.uint8
+        assert obs["tactile"].shape == (pads * 3, 32, 32) and obs["tactile"].dtype == np.float32
+        assert obs["proprio"].shape == (n_prop,) and obs["proprio"].dtype == np.float32
+        assert env.observation_space.contains(obs)
+        assert np.isfinite(obs["tactile"]).all() and np.isfinite(obs["proprio"]).all()
+        assert obs["rgb"].std() > 5, "camera frame is (nearly) constant"
+        np.testing.assert_array_equal(env.render(), obs["rgb"])
+        state = env.unwrapped.sim_state()
+        assert state["eef_pos"].shape == (len(TASKS[task].robots), 3)
+        # proprio starts with robot0's eef position
+        np.testing.assert_allclose(obs["proprio"][:3], state["eef_pos"][0], atol=1e-5)
+    finally:
+        env.close()
+
+
+def test_zero_touch_without_contact_and_scripted_lift_holds_with_touch(lift_env):
+    env = lift_env
+    obs, _ = env.reset(seed=0)
+    assert not obs["tactile"].any(), "tactile must be zero without contact"
+    held = None
+    for _ in range(80):
+        obs, _, _, _, info = env.step(scripted_lift_action(env))
+        if info["is_success"]:
+            held = obs
+            break
+    assert held is not None, "scripted lift did not succeed on seed 0"
+    assert env.unwrapped.is_grasping("cube")
+    normal = held["tactile"][[0, 3]]  # normal channel of both finger pads
+    assert (normal > 0).any(axis=(1, 2)).all(), "both finger pads must sense the held cube"
+
+
+def test_scripted_lift_success_rate():
+    env = make("lift", render_camera=False)
+    try:
+        wins = 0
+        for seed in range(3):
+            env.reset(seed=seed)
+            for _ in range(80):
+                _, _, _, _, info = env.step(scripted_lift_action(env))
+                if info["is_success"]:
+                    wins += 1
+                    break
+        assert wins >= 2, f"scripted lift succeeded on {wins}/3 seeds"
+    finally:
+        env.close()
+
+
+def test_reset_keeps_model_and_seed_is_deterministic(lift_env):
+    env = lift_env.unwrapped
+    model = env._model
+    env.reset(seed=5)
+    a = env.sim_state()["objects"]["cube"]["pos"]
+    for _ in range(2):
+        env.step(np.zeros(7))
+    env.reset(seed=5)
+    b = env.sim_state()["objects"]["cube"]["pos"]
+    env.reset(seed=6)
+    c = env.sim_state()["objects"]["cube"]["pos"]
+    assert env._model is model and env.rs.sim.model._model is model  # no recompilation
+    np.testing.assert_allclose(a, b, atol=1e-9)
+    assert np.abs(a - c).max() > 1e-4
+
+
+def test_truncation_at_max_episode_steps():
+    env = make("lift", render_camera=False, max_episode_steps=3)
+    try:
+        env.reset(seed=0)
+        flags = [env.step(np.zeros(7))[3] for _ in range(3)]
+        assert flags == [False, False, True]
+        obs, _ = env.reset(seed=0)
+        assert not obs["rgb"].any(), "render_camera=False must give an all-zero frame"
+    finally:
+        env.close()
+
+
+def test_pad_normals_point_at_the_other_finger(lift_env):
+    env = lift_env.unwrapped
+    env.reset(seed=0)
+    m, d = env._model, env._data
+    left, right = (m.geom(f"robot0_{s}_finger_pad").id for s in ("left", "right"))
+    for a, b in ((left, right), (right, left)):
+        normal = d.geom_xmat[a].reshape(3, 3)[:, 2]  # pad +z
+        to_other = d.geom_xpos[b] - d.geom_xpos[a]
+        assert normal @ to_other / np.linalg.norm(to_other) > 0.99
+
+
+def test_light_robot_twins_match_collision_geoms_and_keep_mass():
+    light, full = make("lift", seed=0), make("lift", seed=0, light_robot=False)
+    try:
+        m, d = light.unwrapped._model, light.unwrapped._data
+        twins = [m.geom(i).name for i in range(m.ngeom) if m.geom(i).name.endswith(LIGHT_SUFFIX)]
+        assert len(twins) >= 8
+        for name in twins:
+            t, c = m.geom(name).id, m.geom(name[: -len(LIGHT_SUFFIX)]).id
+            assert m.geom_group[t] == 1 and m.geom_contype[t] == 0 and m.geom_conaffinity[t] == 0
+            np.testing.assert_allclose(d.geom_xpos[t], d.geom_xpos[c], atol=1e-9)
+            np.testing.assert_allclose(d.geom_xmat[t], d.geom_xmat[c], atol=1e-9)
+        np.testing.assert_allclose(m.body_mass, full.unwrapped._model.body_mass, rtol=1e-9)
+        np.testing.assert_allclose(m.body_inertia, full.unwrapped._model.body_inertia, rtol=1e-9)
+    finally:
+        light.close()
+        full.close()
+
+
+def test_real16_tactile_model():
+    env = make("lift", tactile_model="real16", render_camera=False)
+    try:
+        obs, _ = env.reset(seed=0)
+        assert env.tactile_channels == 1 and obs["tactile"].shape == (2, 16, 16)
+    finally:
+        env.close()
+
+
+def test_noise_option_wraps_env():
+    env = make("lift", noise=0.1, render_camera=False)
+    try:
+        assert env.tactile_channels == 3
+        obs, _ = env.reset(seed=0)
+        assert obs["tactile"].std() > 0.05  # noise on the (zero) tactile image
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize(
+    "option, value",
+    [
+        ("image_size", 8),
+        ("image_size", 64.0),
+        ("noise", -0.1),
+        ("noise", float("nan")),
+        ("render_camera", "yes"),
+        ("max_episode_steps", 0),
+        ("tactile_model", "gelsight"),
+        ("camera", ""),
+        ("seed", 1.5),
+    ],
+)
+def test_bad_option_values(option, value):
+    with pytest.raises(ValueError, match=option):
+        RobosuiteOptions(**{option: value})
+
+
+def test_bad_camera_and_unknown_option():
+    with pytest.raises(ValueError, match="camera='nope'.*agentview"):
+        make("lift", camera="nope")
+    with pytest.raises(ValueError, match="unknown option"):
+        make("lift", colour=True)
+
+
+def test_door_keeps_gripper_closed():
+    env = make("door", render_camera=False)
+    try:
+        env.reset(seed=0)
+        for _ in range(5):
+            obs, *_ = env.step(np.zeros(6))
+        assert np.abs(env.unwrapped.gripper_qpos()).max() < 0.01  # closed fingers
+        assert not obs["tactile"].any(), "closed pads must not feel each other (contact excluded)"
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["lift", "lift-cap", "lift-can"])
+def test_scripted_lift_success_rate_10_seeds(task):
+    env = make(task, render_camera=False)
+    try:
+        wins = 0
+        for seed in range(10):
+            env.reset(seed=seed)
+            for _ in range(120):
+                _, _, _, _, info = env.step(scripted_lift_action(env))
+                if info["is_success"]:
+                    wins += 1
+                    break
+        assert wins >= 8, f"{task}: scripted lift succeeded on {wins}/10 seeds"
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", list(EXPECTED))
+def test_full_episode_random_actions(task):
+    env = make(task, max_episode_steps=40)
+    try:
+        env.reset(seed=1)
+        rng = np.random.default_rng(1)
+        for _ in range(40):
+            action = rng.uniform(-1, 1, env.action_space.shape)
+            obs, _, terminated, truncated, _ = env.step(action)
+            assert np.isfinite(obs["tactile"]).all() and np.isfinite(obs["proprio"]).all()
+            if terminated:
+                break
+        assert terminated or truncated
+    finally:
+        env.close()

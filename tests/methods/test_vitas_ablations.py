@@ -1,0 +1,215 @@
+"""ViTaS and its registered ablations (Table IV / V): every preset builds for the gripper and hand
+specs, its named losses are the ones it claims, gradients reach exactly the encoders its phase
+trains, and the time-contrastive positives are exactly the temporal neighbours."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from vitas.losses import multi_positive_nce
+from vitas.methods import BatchInfo, build_method
+from vitas.methods.vitas_methods import PRESETS
+from vitas.representation import ViTaSRepresentation
+from vitas.spec import ObsSpec
+
+torch.set_num_threads(1)
+
+SPECS = {
+    "gripper": ObsSpec(rgb=(4, 64, 64, 3), tactile=(4, 6, 32, 32), proprio=(4, 10)),
+    "hand": ObsSpec(rgb=(4, 64, 64, 3), tactile=(4, 3, 32, 32), proprio=(4, 48)),
+}
+SMALL = {"encoder_size": "small", "cvae_size": "small"}  # CPU-sized encoders for the tests
+T_SWITCH = 100  # ViTaSConfig default
+
+
+def make_obs(spec: ObsSpec, b: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    obs = {
+        "rgb": torch.randint(0, 256, (b, *spec.rgb), dtype=torch.uint8, generator=g),
+        "tactile": torch.randn(b, *spec.tactile, generator=g),
+    }
+    if spec.proprio is not None:
+        obs["proprio"] = torch.randn(b, *spec.proprio, generator=g)
+    return obs
+
+
+def make_info(b: int, update_index: int = 1) -> BatchInfo:
+    return BatchInfo(
+        update_index=update_index,
+        env_index=torch.arange(b) % 2,
+        time_step=torch.arange(b) // 2,
+        episode_id=torch.zeros(b, dtype=torch.long),
+    )
+
+
+# name -> (expected loss names, modules present)
+EXPECTED = {
+    "vitas": ({"loss_con", "loss_recon", "loss_kl"}, {"vision", "tactile", "cvae"}),
+    "vitas-released": ({"loss_con", "loss_recon", "loss_kl"}, {"vision", "tactile", "cvae"}),
+    "vitas-intra": ({"loss_con", "loss_recon", "loss_kl"}, {"vision", "tactile", "cvae"}),
+    "vitas-no-tactile": ({"loss_recon", "loss_kl"}, {"vision", "cvae"}),
+    "vitas-unified": ({"loss_con", "loss_recon", "loss_kl"}, {"unified_encoder", "cvae"}),
+    "vitas-no-contrastive": ({"loss_recon", "loss_kl"}, {"vision", "tactile", "cvae"}),
+    "vitas-no-cvae": ({"loss_con"}, {"vision", "tactile"}),
+    "vitas-time-contrastive": ({"loss_con", "loss_recon", "loss_kl"}, {"vision", "tactile", "cvae"}),
+    "cnn": (set(), {"vision", "tactile"}),
+}
+
+
+def test_every_preset_is_covered():
+    assert set(PRESETS) == set(EXPECTED)
+
+
+def _head(m: torch.nn.Module, name: str) -> set[str]:
+    """{name} if the representation has a contrastive projection head ``name`` with parameters
+    (``proj_v`` / ``proj_t`` belong to their modality's side of the phase), else {}."""
+    mod = getattr(m, name, None)
+    return {name} if mod is not None and any(True for _ in mod.parameters()) else set()
+
+
+def _project(m: torch.nn.Module, v: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """What L_CON compares: the embeddings through the projection heads when the model has them."""
+    pv, pt = getattr(m, "proj_v", None), getattr(m, "proj_t", None)
+    return (pv(v) if pv is not None else v), (pt(t) if pt is not None else t)
+
+
+def _modules_with_grad(m: torch.nn.Module) -> set[str]:
+    """Top-level submodules with a non-zero gradient on at least one parameter."""
+    return {
+        n.split(".")[0] for n, p in m.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0
+    }
+
+
+@pytest.mark.parametrize("spec_name", list(SPECS))
+@pytest.mark.parametrize("name", list(EXPECTED))
+def test_preset_builds_with_its_losses(name, spec_name):
+    spec = SPECS[spec_name]
+    torch.manual_seed(0)
+    m = build_method(name, spec, **SMALL)
+    losses, modules = EXPECTED[name]
+    present = {n for n in ("vision", "tactile", "unified_encoder", "cvae") if getattr(m, n) is not None}
+    assert present == modules
+    b = 12
+    obs = make_obs(spec, b)
+    out = m(obs, make_info(b))
+    assert out.features.shape == (b, m.feature_dim)
+    n_mod = 1 if name == "vitas-no-tactile" else 2
+    assert m.feature_dim == n_mod * m.config.embed_dim + spec.proprio[0] * spec.proprio[1]
+    assert set(out.losses) == losses
+    assert all(torch.isfinite(v) for v in out.losses.values())
+    with torch.no_grad():
+        assert m.encode(obs).shape == (b, m.feature_dim)
+
+
+@pytest.mark.parametrize("name", ["vitas", "vitas-intra", "vitas-no-cvae", "vitas-time-contrastive"])
+def test_contrastive_term_trains_one_encoder_per_phase(name):
+    """Eq. (4): phase u=1 (updates 1..T) trains only the tactile encoder, u=0 only the vision one."""
+    torch.manual_seed(0)
+    m = build_method(name, SPECS["gripper"], **SMALL)
+    obs = make_obs(SPECS["gripper"], 12)
+    tac, vis = {"tactile"} | _head(m, "proj_t"), {"vision"} | _head(m, "proj_v")
+    for update, trained in ((1, tac), (T_SWITCH, tac), (T_SWITCH + 1, vis)):
+        m.zero_grad()
+        m(obs, make_info(12, update)).losses["loss_con"].backward()
+        assert _modules_with_grad(m) == trained, update
+
+
+def test_released_variant_trains_both_encoders_every_update():
+    torch.manual_seed(0)
+    m = build_method("vitas-released", SPECS["gripper"], **SMALL)
+    assert (m.config.k, m.config.lam, m.config.mu) == (5, 0.1, 0.01)
+    obs = make_obs(SPECS["gripper"], 12)
+    for update in (1, T_SWITCH + 1):
+        m.zero_grad()
+        m(obs, make_info(12, update)).losses["loss_con"].backward()
+        assert _modules_with_grad(m) == {"vision", "tactile"} | _head(m, "proj_v") | _head(m, "proj_t")
+
+
+def test_unified_contrastive_term_trains_the_shared_encoder():
+    torch.manual_seed(0)
+    m = build_method("vitas-unified", SPECS["gripper"], **SMALL)
+    m(make_obs(SPECS["gripper"], 12), make_info(12)).losses["loss_con"].backward()
+    assert _modules_with_grad(m) == {"unified_encoder"} | _head(m, "proj_t")  # phase 1: the touch side
+
+
+@pytest.mark.parametrize("name", ["vitas", "vitas-no-contrastive", "vitas-no-tactile"])
+def test_cvae_terms_reach_the_encoders_and_the_cvae(name):
+    torch.manual_seed(0)
+    m = build_method(name, SPECS["gripper"], **SMALL)
+    out = m(make_obs(SPECS["gripper"], 12), make_info(12))
+    (out.losses["loss_recon"] + out.losses["loss_kl"]).backward()
+    expected = {"vision", "cvae"} if name == "vitas-no-tactile" else {"vision", "tactile", "cvae"}
+    assert _modules_with_grad(m) == expected
+
+
+def test_cnn_has_no_auxiliary_loss_and_policy_trains_both_encoders():
+    torch.manual_seed(0)
+    m = build_method("cnn", SPECS["hand"], **SMALL)
+    out = m(make_obs(SPECS["hand"], 8), make_info(8))
+    assert out.losses == {} and float(out.total_aux_loss) == 0.0
+    out.features.pow(2).mean().backward()
+    assert _modules_with_grad(m) == {"vision", "tactile"}
+
+
+def test_no_tactile_ignores_the_touch_input():
+    torch.manual_seed(0)
+    m = build_method("vitas-no-tactile", SPECS["gripper"], **SMALL).eval()
+    obs = make_obs(SPECS["gripper"], 4)
+    zeroed = dict(obs, tactile=torch.zeros_like(obs["tactile"]))
+    with torch.no_grad():
+        torch.testing.assert_close(m.encode(obs), m.encode(zeroed))
+
+
+def test_table_v_options_are_plain_options():
+    m = build_method("vitas", SPECS["gripper"], k=20, lam=0.5, mu=0.2, **SMALL)
+    assert (m.config.k, m.config.lam, m.config.mu) == (20, 0.5, 0.2)
+    for k in (1, 10, 20, 50):
+        assert build_method("vitas", SPECS["gripper"], k=k, **SMALL).config.k == k
+    with pytest.raises(ValueError, match="valid"):
+        build_method("vitas-no-cvae", SPECS["gripper"], kk=3)
+    with pytest.raises(ValueError, match="k="):
+        build_method("vitas", SPECS["gripper"], k=0)
+
+
+# -- time-contrastive ablation: positives are exactly the temporal neighbours -------------------
+def _brute_force_neighbours(env, ep, ts, window):
+    b = len(env)
+    return torch.tensor(
+        [[env[i] == env[j] and ep[i] == ep[j] and abs(ts[i] - ts[j]) <= window for j in range(b)] for i in range(b)]
+    )
+
+
+def test_time_contrastive_positives_are_exactly_the_temporal_neighbours():
+    m = build_method("vitas-time-contrastive", SPECS["gripper"], tc_window=2, **SMALL)
+    assert isinstance(m, ViTaSRepresentation)
+    env = [0, 0, 0, 0, 1, 1, 1, 0, 0, 1]
+    ep = [0, 0, 0, 0, 0, 0, 0, 1, 1, 1]
+    ts = [0, 1, 3, 7, 2, 4, 5, 2, 3, 0]
+    info = BatchInfo(update_index=1, env_index=torch.tensor(env), time_step=torch.tensor(ts),
+                     episode_id=torch.tensor(ep))
+    pos = m._temporal_positives(info, len(env), torch.device("cpu"))
+    expected = _brute_force_neighbours(env, ep, ts, 2)
+    assert torch.equal(pos, expected)
+    # a hand-checked row: sample 0 (env 0, ep 0, t 0) -> itself and sample 1 (t 1); not 2 (t 3),
+    # not 7 (same env and time window but another episode), not 9 (another env)
+    assert pos[0].nonzero().flatten().tolist() == [0, 1]
+    assert pos[4].nonzero().flatten().tolist() == [4, 5]  # env 1: t 2 and t 4 (|dt| = 2)
+    # the loss uses exactly that mask: phase 1 -> anchor = vision (frozen), candidates = touch
+    torch.manual_seed(0)
+    d = m.config.embed_dim
+    v, t = torch.randn(len(env), d), torch.randn(len(env), d)
+    pv, pt = _project(m, v, t)
+    loss, u = m.contrastive_loss(v, t, info)
+    assert u == 1
+    torch.testing.assert_close(loss, multi_positive_nce(pv, pt, expected, m.config.tau))
+    info.update_index = T_SWITCH + 1  # phase 0: roles swap
+    loss0, u0 = m.contrastive_loss(v, t, info)
+    assert u0 == 0
+    torch.testing.assert_close(loss0, multi_positive_nce(pt, pv, expected, m.config.tau))
+
+
+def test_time_contrastive_needs_the_rollout_indices():
+    m = build_method("vitas-time-contrastive", SPECS["gripper"], **SMALL)
+    with pytest.raises(ValueError, match="env_index"):
+        m(make_obs(SPECS["gripper"], 4), BatchInfo(update_index=1))
