@@ -28,9 +28,17 @@ for _family in ("vitas.envs.insertion", "vitas.envs.robosuite_tasks", "vitas.env
             raise
 
 
-def _gym_entry(task: str, **options: Any) -> gym.Env:
-    """Entry point behind the gymnasium ids ``vitas/<task>-v0``."""
-    return make(task, **options)
+def _gym_entry(task: str, render_mode: str | None = None, **options: Any) -> gym.Env:
+    """Entry point behind the gymnasium ids ``vitas/<task>-v0``.
+
+    Every task renders its camera frame with ``render()`` ("rgb_array" mode) whatever the mode.
+    """
+    if render_mode not in (None, "rgb_array"):
+        raise ValueError(f"render_mode={render_mode!r} is not supported; valid: None, 'rgb_array'")
+    env = make(task, **options)
+    if render_mode is not None:
+        env.unwrapped.render_mode = render_mode
+    return env
 
 
 __all__ = ["TaskInfo", "list_tasks", "make", "register_task", "resolve_options", "task_info"]
