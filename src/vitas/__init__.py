@@ -11,4 +11,5 @@ Layout (where to look first):
   vitas.il                Diffusion Policy (``vitas train-il``)
 """
 
+__import__("vitas._gl", fromlist=["_"]).configure_offscreen_gl()  # pick EGL/OSMesa before mujoco loads
 __version__ = "0.1.0"

@@ -98,6 +98,9 @@ def test_camera_obs_and_render():
         assert obs["rgb"].shape == (64, 64, 3) and obs["rgb"].dtype == np.uint8
         assert obs["rgb"].std() > 5  # a real picture, not a blank
         np.testing.assert_array_equal(env.render(), obs["rgb"])
+        renderer = env.unwrapped._renderer
+        env.reset(seed=1)
+        assert env.unwrapped._renderer is renderer  # reset re-creates nothing
         assert obs["proprio"].shape == (4,) and obs["proprio"].dtype == np.float32
         assert env.unwrapped.tactile_channels == 3
     finally:

@@ -21,6 +21,8 @@ from vitas.envs.robosuite_tasks import (
     LIGHT_SUFFIX,
     TASKS,
     RobosuiteOptions,
+    pos_action,
+    rot_action,
     scripted_lift_action,
 )
 
@@ -233,6 +235,79 @@ def test_door_keeps_gripper_closed():
             obs, *_ = env.step(np.zeros(6))
         assert np.abs(env.unwrapped.gripper_qpos()).max() < 0.01  # closed fingers
         assert not obs["tactile"].any(), "closed pads must not feel each other (contact excluded)"
+    finally:
+        env.close()
+
+
+def test_pos_action_reaches_targets_in_each_robot_base_frame():
+    # the two opposed Pandas have bases rotated by -+90 deg about z: a world-frame command
+    # would send robot1 the wrong way
+    env = make("dual-arm-lift", render_camera=False)
+    try:
+        env.reset(seed=0)
+        e = env.unwrapped
+        targets = [e.eef_pos(i) + np.array([0.05, 0.03, 0.04]) for i in range(2)]
+        for _ in range(15):
+            action = np.zeros(14)
+            for i in range(2):
+                action[7 * i : 7 * i + 3] = pos_action(env, targets[i], arm=i)
+            env.step(action)
+        for i in range(2):  # from 7.1 cm away
+            assert np.linalg.norm(e.eef_pos(i) - targets[i]) < 0.015
+    finally:
+        env.close()
+
+
+def test_rot_action_turns_to_target_orientation(lift_env):
+    import mujoco
+
+    env = lift_env
+    env.reset(seed=0)
+    e = env.unwrapped
+    start_pos, q = e.eef_pos(), np.roll(e.eef_quat(), 1)  # wxyz
+    turned = np.zeros(4)
+    mujoco.mju_mulQuat(turned, np.array([np.cos(0.2), 0.0, 0.0, np.sin(0.2)]), q)  # +0.4 rad z
+    target = np.roll(turned, -1)  # xyzw
+
+    def angle(a, b):
+        return 2 * np.arccos(min(1.0, abs(float(np.dot(a, b)))))
+
+    assert angle(e.eef_quat(), target) == pytest.approx(0.4, abs=1e-6)
+    for _ in range(20):
+        action = np.zeros(7)
+        action[:3] = pos_action(env, start_pos)
+        action[3:6] = rot_action(env, target)
+        env.step(action)
+    assert angle(e.eef_quat(), target) < 0.08
+    assert np.linalg.norm(e.eef_pos() - start_pos) < 0.01
+
+
+def test_wipe_pads_feel_the_table_and_robosuite_sensors_stay_fresh():
+    # sensors are disabled in the physics substeps and evaluated once per control step:
+    # robosuite's Wipe reads its eef force sensor (contact reward) after the substeps
+    env = make("wipe", render_camera=False)
+    try:
+        obs, _ = env.reset(seed=0)
+        assert not obs["tactile"].any()
+        rs = env.unwrapped.rs
+        forces_seen_by_reward = []
+        reward_fn = rs.reward
+
+        def spy(action=None):  # robosuite calls reward() inside _post_action
+            forces_seen_by_reward.append(np.linalg.norm(rs.robots[0].ee_force["right"]))
+            return reward_fn(action)
+
+        rs.reward = spy
+        action = np.zeros(6)
+        action[2] = -0.3  # press down
+        for _ in range(80):
+            obs, _, terminated, _, _ = env.step(action)
+            if obs["tactile"].reshape(2, 3, 32, 32)[:, 0].any(axis=(1, 2)).all():
+                break
+        assert not terminated
+        assert obs["tactile"].reshape(2, 3, 32, 32)[:, 0].any(axis=(1, 2)).all()
+        assert rs._has_gripper_contact
+        assert forces_seen_by_reward[-1] > 1.0  # fresh when robosuite computes its reward
     finally:
         env.close()
 

@@ -29,7 +29,12 @@ def _scene(sensor_model: str = "pad32", pos=(HALF, HALF), lift: float = 0.0002, 
     if shape == "box":
         obj.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[HALF] * 3, mass=MASS)
     else:  # cylinder lying along x
-        obj.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[HALF, HALF, 0], mass=MASS, quat=[0.7071068, 0, 0.7071068, 0])
+        obj.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[HALF, HALF, 0],
+            mass=MASS,
+            quat=[0.7071068, 0, 0.7071068, 0],
+        )
     model = spec.compile()
     return model, mujoco.MjData(model), pads
 

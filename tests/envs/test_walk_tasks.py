@@ -27,7 +27,12 @@ def _check_obs(env, obs, c):
     assert {"rgb", "tactile"} <= set(obs) and set(obs) <= {"rgb", "tactile", "proprio"}
     assert set(obs) == set(space.spaces)
     rgb, tac = obs["rgb"], obs["tactile"]
-    assert rgb.dtype == np.uint8 and rgb.ndim == 3 and rgb.shape[2] == 3 and rgb.shape[0] == rgb.shape[1]
+    assert (
+        rgb.dtype == np.uint8
+        and rgb.ndim == 3
+        and rgb.shape[2] == 3
+        and rgb.shape[0] == rgb.shape[1]
+    )
     assert tac.dtype == np.float32 and tac.ndim == 3 and tac.shape[0] % c == 0
     assert np.isfinite(tac).all()
     if "proprio" in obs:
@@ -71,7 +76,9 @@ def test_walk_task(task):
         seq_b = [env.step(a)[0] for a in actions[:5]]
         for oa, ob in zip([obs_a, *seq_a], [obs_b, *seq_b]):
             for k in oa:
-                np.testing.assert_array_equal(oa[k], ob[k], err_msg=f"{task}: key {k} differs for the same seed")
+                np.testing.assert_array_equal(
+                    oa[k], ob[k], err_msg=f"{task}: key {k} differs for the same seed"
+                )
     finally:
         env.close()
 
@@ -108,3 +115,32 @@ def test_bad_common_options(task):
         E.make(task, noise=-0.1)
     with pytest.raises(ValueError, match="max_episode_steps"):
         E.make(task, max_episode_steps=0)
+
+
+def test_cli_list_and_show(tmp_path, capsys):
+    from vitas.envs.cli import main
+
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    for t in E.list_tasks():
+        assert t in out
+    assert "[mujoco]" in out
+    png = tmp_path / "easy.png"
+    assert (
+        main(
+            [
+                "show",
+                "insertion-easy",
+                "--out",
+                str(png),
+                "--steps",
+                "3",
+                "--option",
+                "peg_shapes=box",
+            ]
+        )
+        == 0
+    )
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
+    assert main(["show", "insertion", "--out", str(png), "--option", "image_size=-3"]) == 2
+    assert "image_size" in capsys.readouterr().err

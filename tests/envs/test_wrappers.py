@@ -110,7 +110,9 @@ def test_make_env_insertion_and_vector_thunks():
         assert env.get_wrapper_attr("tactile_channels") == 3
     finally:
         env.close()
-    thunk = functools.partial(make_env, "insertion-easy", frame_stack=2, seed=3, render_camera=False)
+    thunk = functools.partial(
+        make_env, "insertion-easy", frame_stack=2, seed=3, render_camera=False
+    )
     thunk = pickle.loads(pickle.dumps(thunk))
     vec = gym.vector.SyncVectorEnv([thunk, thunk])
     try:

@@ -28,6 +28,8 @@ SPECS = {
     "hand": ObsSpec(rgb=(4, 64, 64, 3), tactile=(4, 3, 32, 32), proprio=(4, 48)),
     "real16": ObsSpec(rgb=(4, 64, 64, 3), tactile=(4, 2, 16, 16), tactile_channels=1),
 }
+# a quarter-size gripper observation (2 frames, 32x32 image, 16x16 pads) for the learning test
+LEARN_SPEC = ObsSpec(rgb=(2, 32, 32, 3), tactile=(2, 6, 16, 16), proprio=(2, 10))
 
 
 def make_obs(spec: ObsSpec, b: int, seed: int = 0) -> dict[str, torch.Tensor]:
@@ -42,7 +44,9 @@ def make_obs(spec: ObsSpec, b: int, seed: int = 0) -> dict[str, torch.Tensor]:
     rgb = torch.randint(0, 60, (b, f, h, w, 3), dtype=torch.uint8, generator=g)
     tac = torch.zeros(b, f, pc // c, c, th, tw)
     if c > 1:
-        tac[:, :, :, 1:] = 0.05 * torch.randn(b, f, pc // c, c - 1, th, tw, generator=g)  # shear noise
+        tac[:, :, :, 1:] = 0.05 * torch.randn(
+            b, f, pc // c, c - 1, th, tw, generator=g
+        )  # shear noise
     for i in range(b):
         r, q = divmod(int(cell[i]), 4)
         rgb[i, :, r * h // 4 : (r + 1) * h // 4, q * w // 4 : (q + 1) * w // 4] = 230
@@ -107,9 +111,16 @@ def test_unknown_option_lists_valid_ones(name):
 
 @pytest.mark.parametrize(
     "name,option,value",
-    [("m3l", "mask_ratio", 1.0), ("m3l", "size", "huge"), ("vtt", "align_weight", -1.0),
-     ("poe", "kl_weight", -0.1), ("concat", "z_dim", 0), ("mvitac", "momentum", 1.0),
-     ("mvitac", "query_view", "both"), ("convitac", "tau", 0.0)],
+    [
+        ("m3l", "mask_ratio", 1.0),
+        ("m3l", "size", "huge"),
+        ("vtt", "align_weight", -1.0),
+        ("poe", "kl_weight", -0.1),
+        ("concat", "z_dim", 0),
+        ("mvitac", "momentum", 1.0),
+        ("mvitac", "query_view", "both"),
+        ("convitac", "tau", 0.0),
+    ],
 )
 def test_bad_option_value_names_option(name, option, value):
     with pytest.raises(ValueError, match=option):
@@ -132,8 +143,14 @@ def test_gradients_reach_exactly_the_declared_parameters(name):
     m = build_method(name, spec)
     obs, info = make_obs(spec, 8), make_info(8)
     params = dict(m.named_parameters())
-    momentum = {n for n in params if n.startswith(m.momentum_prefixes)} if m.momentum_prefixes else set()
-    policy_only = {n for n in params if n.startswith(m.policy_only_prefixes)} if m.policy_only_prefixes else set()
+    momentum = (
+        {n for n in params if n.startswith(m.momentum_prefixes)} if m.momentum_prefixes else set()
+    )
+    policy_only = (
+        {n for n in params if n.startswith(m.policy_only_prefixes)}
+        if m.policy_only_prefixes
+        else set()
+    )
     trainable = {n for n, p in params.items() if p.requires_grad}
     assert trainable == set(params) - momentum  # momentum copies are the only frozen parameters
     # 1) auxiliary losses alone: every trainable parameter except the policy-only ones
@@ -156,7 +173,7 @@ def test_gradients_reach_exactly_the_declared_parameters(name):
 @pytest.mark.parametrize("name", BASELINES)
 def test_few_updates_lower_the_auxiliary_loss(name):
     torch.manual_seed(2)
-    spec = SPECS["gripper"]
+    spec = LEARN_SPEC
     m = build_method(name, spec)
     b = 8
     obs, info = make_obs(spec, b, seed=3), make_info(b)
@@ -260,7 +277,9 @@ def test_misaligned_partners_come_from_other_times():
     ep = torch.zeros(b, dtype=torch.long)
     info = BatchInfo(env_index=env, time_step=ts, episode_id=ep)
     for seed in range(5):
-        j = misaligned_partners(info, b, torch.device("cpu"), min_gap=5, generator=torch.Generator().manual_seed(seed))
+        j = misaligned_partners(
+            info, b, torch.device("cpu"), min_gap=5, generator=torch.Generator().manual_seed(seed)
+        )
         ok = (env[j] != env) | (ep[j] != ep) | ((ts[j] - ts).abs() >= 5)
         assert ok.all() and (j != torch.arange(b)).all()
     # without BatchInfo: the minibatch rolled by one
@@ -296,3 +315,17 @@ def test_sincos_2d_encoding():
     assert pe[0].tolist() == [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0, 1.0]
     # tokens of the same row share the row half; the same column shares the column half
     assert torch.equal(pe[0, :4], pe[2, :4]) and torch.equal(pe[1, 4:], pe[4, 4:])
+
+
+def test_methods_cli_lists_every_method_with_reference(capsys):
+    from vitas.methods.cli import main
+
+    assert main(["list"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == len(list_methods())
+    for n, line in zip(list_methods(), lines):
+        assert line.split()[0] == n and f"[{method_info(n).reference}]" in line
+    assert main(["show", "mvitac"]) == 0
+    out = capsys.readouterr().out
+    assert "momentum = 0.99" in out and "EMA coefficient" in out
+    assert main(["show", "no-such-method"]) == 2

@@ -52,7 +52,10 @@ EXPECTED = {
     "vitas-unified": ({"loss_con", "loss_recon", "loss_kl"}, {"unified_encoder", "cvae"}),
     "vitas-no-contrastive": ({"loss_recon", "loss_kl"}, {"vision", "tactile", "cvae"}),
     "vitas-no-cvae": ({"loss_con"}, {"vision", "tactile"}),
-    "vitas-time-contrastive": ({"loss_con", "loss_recon", "loss_kl"}, {"vision", "tactile", "cvae"}),
+    "vitas-time-contrastive": (
+        {"loss_con", "loss_recon", "loss_kl"},
+        {"vision", "tactile", "cvae"},
+    ),
     "cnn": (set(), {"vision", "tactile"}),
 }
 
@@ -68,7 +71,9 @@ def _head(m: torch.nn.Module, name: str) -> set[str]:
     return {name} if mod is not None and any(True for _ in mod.parameters()) else set()
 
 
-def _project(m: torch.nn.Module, v: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def _project(
+    m: torch.nn.Module, v: torch.Tensor, t: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """What L_CON compares: the embeddings through the projection heads when the model has them."""
     pv, pt = getattr(m, "proj_v", None), getattr(m, "proj_t", None)
     return (pv(v) if pv is not None else v), (pt(t) if pt is not None else t)
@@ -77,7 +82,9 @@ def _project(m: torch.nn.Module, v: torch.Tensor, t: torch.Tensor) -> tuple[torc
 def _modules_with_grad(m: torch.nn.Module) -> set[str]:
     """Top-level submodules with a non-zero gradient on at least one parameter."""
     return {
-        n.split(".")[0] for n, p in m.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0
+        n.split(".")[0]
+        for n, p in m.named_parameters()
+        if p.grad is not None and p.grad.abs().sum() > 0
     }
 
 
@@ -88,7 +95,9 @@ def test_preset_builds_with_its_losses(name, spec_name):
     torch.manual_seed(0)
     m = build_method(name, spec, **SMALL)
     losses, modules = EXPECTED[name]
-    present = {n for n in ("vision", "tactile", "unified_encoder", "cvae") if getattr(m, n) is not None}
+    present = {
+        n for n in ("vision", "tactile", "unified_encoder", "cvae") if getattr(m, n) is not None
+    }
     assert present == modules
     b = 12
     obs = make_obs(spec, b)
@@ -102,9 +111,11 @@ def test_preset_builds_with_its_losses(name, spec_name):
         assert m.encode(obs).shape == (b, m.feature_dim)
 
 
-@pytest.mark.parametrize("name", ["vitas", "vitas-intra", "vitas-no-cvae", "vitas-time-contrastive"])
+@pytest.mark.parametrize(
+    "name", ["vitas", "vitas-intra", "vitas-no-cvae", "vitas-time-contrastive"]
+)
 def test_contrastive_term_trains_one_encoder_per_phase(name):
-    """Eq. (4): phase u=1 (updates 1..T) trains only the tactile encoder, u=0 only the vision one."""
+    """Eq. (4): phase u=1 (updates 1..T) trains only the tactile side, u=0 only the vision side."""
     torch.manual_seed(0)
     m = build_method(name, SPECS["gripper"], **SMALL)
     obs = make_obs(SPECS["gripper"], 12)
@@ -123,14 +134,18 @@ def test_released_variant_trains_both_encoders_every_update():
     for update in (1, T_SWITCH + 1):
         m.zero_grad()
         m(obs, make_info(12, update)).losses["loss_con"].backward()
-        assert _modules_with_grad(m) == {"vision", "tactile"} | _head(m, "proj_v") | _head(m, "proj_t")
+        assert _modules_with_grad(m) == {"vision", "tactile"} | _head(m, "proj_v") | _head(
+            m, "proj_t"
+        )
 
 
 def test_unified_contrastive_term_trains_the_shared_encoder():
     torch.manual_seed(0)
     m = build_method("vitas-unified", SPECS["gripper"], **SMALL)
     m(make_obs(SPECS["gripper"], 12), make_info(12)).losses["loss_con"].backward()
-    assert _modules_with_grad(m) == {"unified_encoder"} | _head(m, "proj_t")  # phase 1: the touch side
+    assert _modules_with_grad(m) == {"unified_encoder"} | _head(
+        m, "proj_t"
+    )  # phase 1: the touch side
 
 
 @pytest.mark.parametrize("name", ["vitas", "vitas-no-contrastive", "vitas-no-tactile"])
@@ -176,7 +191,10 @@ def test_table_v_options_are_plain_options():
 def _brute_force_neighbours(env, ep, ts, window):
     b = len(env)
     return torch.tensor(
-        [[env[i] == env[j] and ep[i] == ep[j] and abs(ts[i] - ts[j]) <= window for j in range(b)] for i in range(b)]
+        [
+            [env[i] == env[j] and ep[i] == ep[j] and abs(ts[i] - ts[j]) <= window for j in range(b)]
+            for i in range(b)
+        ]
     )
 
 
@@ -186,8 +204,12 @@ def test_time_contrastive_positives_are_exactly_the_temporal_neighbours():
     env = [0, 0, 0, 0, 1, 1, 1, 0, 0, 1]
     ep = [0, 0, 0, 0, 0, 0, 0, 1, 1, 1]
     ts = [0, 1, 3, 7, 2, 4, 5, 2, 3, 0]
-    info = BatchInfo(update_index=1, env_index=torch.tensor(env), time_step=torch.tensor(ts),
-                     episode_id=torch.tensor(ep))
+    info = BatchInfo(
+        update_index=1,
+        env_index=torch.tensor(env),
+        time_step=torch.tensor(ts),
+        episode_id=torch.tensor(ep),
+    )
     pos = m._temporal_positives(info, len(env), torch.device("cpu"))
     expected = _brute_force_neighbours(env, ep, ts, 2)
     assert torch.equal(pos, expected)

@@ -1,0 +1,104 @@
+"""Diffusion Policy benchmarks: training updates/s per encoder, inference latency per chunk.
+
+  python benchmarks/bench_il.py                     # default networks, CPU, writes docs/_bench_il.md
+  python benchmarks/bench_il.py --threads 1 --batch 64 --train-iters 5 --repeats 10
+
+Inputs are synthetic tensors with the task shapes (64x64 cameras, 2 tactile pads of 3x32x32,
+9-D proprio, 7-D action); every number is the median over ``--repeats`` timed calls after a
+warm-up. Latency is one ``predict_action`` (observation encoder once + the denoising loop) at
+batch 1: DDIM 16 steps, DDIM 8 steps and DDPM 100 steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from vitas.il.policy import CAMERAS, DiffusionPolicy, DiffusionPolicyConfig, PolicyShapes
+
+SHAPES = PolicyShapes(action_dim=7, image_size=64, tactile=(6, 32, 32), tactile_channels=3, proprio_dim=9)
+
+
+def batch(b: int, horizon: int = 16, device: str = "cpu") -> dict:
+    g = torch.Generator().manual_seed(0)
+    obs = {k: torch.randint(0, 256, (b, 2, 64, 64, 3), dtype=torch.uint8, generator=g) for k in CAMERAS}
+    obs["tactile"] = torch.randn(b, 2, 6, 32, 32, generator=g)
+    obs["proprio"] = torch.randn(b, 2, 9, generator=g)
+    return {"obs": {k: v.to(device) for k, v in obs.items()},
+            "action": (torch.rand(b, horizon, 7, generator=g) * 2 - 1).to(device)}
+
+
+def timed(fn, repeats: int) -> float:
+    fn()  # warm-up
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        if torch.cuda.is_available():
+            torch.cuda.synchronize()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def bench(encoder: str, args: argparse.Namespace) -> dict:
+    torch.manual_seed(0)
+    p = DiffusionPolicy(DiffusionPolicyConfig(encoder=encoder), SHAPES).to(args.device)
+    n_params = sum(q.numel() for q in p.parameters())
+    opt = torch.optim.AdamW(p.parameters(), lr=1e-4)
+    tb = batch(args.batch, device=args.device)
+
+    def train_step():
+        loss, _ = p.compute_loss(tb, update_index=1)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    p.train()
+    t_train = timed(train_step, args.train_iters)
+    p.eval()
+    ob = {k: v[:1] for k, v in batch(1, device=args.device)["obs"].items()}
+    lat = {}
+    for name, kw, reps in (("ddim16", dict(inference="ddim", num_inference_steps=16), args.repeats),
+                           ("ddim8", dict(inference="ddim", num_inference_steps=8), args.repeats),
+                           ("ddpm100", dict(inference="ddpm"), max(3, args.repeats // 3))):
+        lat[name] = 1e3 * timed(lambda: p.predict_action(ob, **kw), reps)
+    return {"encoder": encoder, "params_M": n_params / 1e6, "train_updates_per_s": 1.0 / t_train,
+            "batch": args.batch, **{f"latency_ms_{k}": v for k, v in lat.items()}}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0 = default)")
+    ap.add_argument("--batch", type=int, default=64, help="training batch size (DP: 64)")
+    ap.add_argument("--train-iters", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--encoders", default="vitas,cnn,transformer")
+    ap.add_argument("--out", default="docs/_bench_il.md", help="markdown table ('' = none)")
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    rows = [bench(e, args) for e in args.encoders.split(",")]
+    dev = torch.cuda.get_device_name(0) if args.device.startswith("cuda") else platform.processor() or platform.machine()
+    head = (f"Device: {args.device} ({dev}), torch {torch.__version__}, {torch.get_num_threads()} threads; "
+            f"default network (U-Net down_dims {DiffusionPolicyConfig().down_dims}), medians.\n\n")
+    lines = ["| encoder | params (M) | train updates/s (batch %d) | DDIM 16 (ms) | DDIM 8 (ms) | DDPM 100 (ms) |" % args.batch,
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['encoder']} | {r['params_M']:.1f} | {r['train_updates_per_s']:.2f} | "
+                     f"{r['latency_ms_ddim16']:.0f} | {r['latency_ms_ddim8']:.0f} | {r['latency_ms_ddpm100']:.0f} |")
+    text = head + "\n".join(lines) + "\n"
+    print(text)
+    print(json.dumps(rows))
+    if args.out:
+        Path(args.out).write_text(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,189 @@
+"""``vitas collect``: scripted expert demonstrations -> demos.zarr (only successful episodes).
+
+  vitas collect --task stack --episodes 50 --out demos/stack.zarr
+  vitas collect --task stack --episodes 50 --out demos/stack.zarr --resume   # after a crash
+
+Per step it records the env observation (head camera ``rgb``, ``tactile``, ``proprio``), two
+more cameras for the three-camera DP baselines (``rgb_wrist`` = robot0_eye_in_hand,
+``rgb_side`` = sideview; rendered here from the env's MuJoCo model and data with the env's own
+render settings, because the env returns one camera) and the expert's ``action``. An episode is
+kept when ``info["is_success"]`` becomes true (recording stops at that step); failed attempts
+are dropped and counted. The success rate (kept / attempted) is printed and stored in the
+file's attributes. Writing is crash-safe (``vitas.il.data.DemoWriter``): ``--resume`` continues
+an interrupted collection, keeping every completed episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vitas.il.data import DemoWriter, open_demos
+from vitas.il.experts import EXPERT_MAX_STEPS, EXPERT_TASKS, make_expert
+
+EXTRA_CAMERAS = {"rgb_wrist": "robot0_eye_in_hand", "rgb_side": "sideview"}
+
+
+class CameraRig:
+    """Renders extra MuJoCo cameras of a vitas robosuite env: {key: uint8 [S, S, 3]}.
+
+    Uses the env's model / data and the same settings as its head camera (visual geoms only,
+    no shadows, reflections or sites).
+    """
+
+    def __init__(self, env: Any, cameras: dict[str, str], size: int) -> None:
+        import mujoco
+
+        e = env.unwrapped
+        self.model, self.data = e._model, e._data
+        names = [mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(self.model.ncam)]
+        bad = {k: c for k, c in cameras.items() if c not in names}
+        if bad:
+            raise ValueError(f"cameras {bad} are not in the model; available: {names}")
+        self.ids = {k: names.index(c) for k, c in cameras.items()}
+        self.model.vis.quality.offsamples = 0
+        self.renderer = mujoco.Renderer(self.model, size, size)
+        flags = self.renderer.scene.flags
+        for f in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
+                  mujoco.mjtRndFlag.mjRND_SKYBOX):
+            flags[f] = False
+        opt = mujoco.MjvOption()
+        opt.geomgroup[:] = 0
+        opt.geomgroup[1] = 1  # robosuite's visual geoms (as the env's camera)
+        opt.sitegroup[:] = 0
+        self.option = opt
+
+    def render(self) -> dict[str, np.ndarray]:
+        out = {}
+        for k, cid in self.ids.items():
+            self.renderer.update_scene(self.data, camera=cid, scene_option=self.option)
+            out[k] = self.renderer.render().copy()
+        return out
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
+def run_expert_episode(
+    env: Any, expert: Any, seed: int, max_steps: int, rig: CameraRig | None = None,
+) -> tuple[bool, dict[str, np.ndarray]]:
+    """One expert episode from ``reset(seed)``; returns (success, per-step arrays)."""
+    obs, info = env.reset(seed=seed)
+    expert.reset()
+    steps: dict[str, list[np.ndarray]] = {}
+    success = False
+    for _ in range(max_steps):
+        rec = dict(obs)
+        if rig is not None:
+            rec.update(rig.render())
+        action = expert(env)
+        rec["action"] = np.clip(action, -1.0, 1.0).astype(np.float32)
+        for k, v in rec.items():
+            steps.setdefault(k, []).append(np.asarray(v))
+        obs, _, terminated, truncated, info = env.step(action)
+        if info["is_success"]:
+            success = True
+            break
+        if terminated or truncated:
+            break
+    return success, {k: np.stack(v) for k, v in steps.items()}
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="vitas collect", description=__doc__.split("\n")[0])
+    p.add_argument("--task", required=True, choices=EXPERT_TASKS, help="task with a scripted expert")
+    p.add_argument("--episodes", type=int, required=True, help="successful episodes to keep")
+    p.add_argument("--out", required=True, help="output demos.zarr folder")
+    p.add_argument("--seed", type=int, default=0, help="reset seed of the first attempt (then +1 per attempt)")
+    p.add_argument("--max-attempts", type=int, default=None, help="give up after this many attempts (default 3 x episodes + 5)")
+    p.add_argument("--max-steps", type=int, default=None, help="steps per attempt (default: the expert's budget)")
+    p.add_argument("--image-size", type=int, default=64, help="side of every camera frame")
+    p.add_argument("--no-extra-cameras", action="store_true", help="record only the head camera (ViTaS needs no more)")
+    p.add_argument("--resume", action="store_true", help="append to an existing --out (after an interruption)")
+    a = p.parse_args(argv)
+    if a.episodes < 1:
+        p.error(f"--episodes must be >= 1, got {a.episodes}")
+    if a.image_size < 16:
+        p.error(f"--image-size must be >= 16, got {a.image_size}")
+    return a
+
+
+def collect(args: argparse.Namespace) -> dict[str, Any]:
+    import vitas.envs as envs
+    from tqdm import tqdm
+
+    max_steps = args.max_steps or EXPERT_MAX_STEPS[args.task]
+    env_options = {"image_size": args.image_size, "max_episode_steps": max_steps}
+    env = envs.make(args.task, **env_options)
+    rig = None if args.no_extra_cameras else CameraRig(env, EXTRA_CAMERAS, args.image_size)
+    expert = make_expert(args.task)
+    out = Path(args.out)
+    done, attempts0 = 0, 0
+    if args.resume and out.exists():
+        buf = open_demos(out, validate_values=False)
+        done = buf.n_episodes
+        attempts0 = int(buf.attrs.get("collection", {}).get("attempts", done))
+    writer: DemoWriter | None = None
+    attempts, kept = attempts0, done
+    max_attempts = args.max_attempts or 3 * args.episodes + 5
+    t0 = time.time()
+    bar = tqdm(total=args.episodes, initial=done, unit="demo", desc=f"collect {args.task}",
+               disable=not sys.stderr.isatty())
+    try:
+        while kept < args.episodes and attempts < max_attempts:
+            seed = args.seed + attempts
+            ok, ep = run_expert_episode(env, expert, seed, max_steps, rig)
+            attempts += 1
+            if ok:
+                if writer is None:
+                    schema = {k: (v.shape[1:], v.dtype) for k, v in ep.items()}
+                    attrs = {
+                        "task": args.task, "env_options": env_options,
+                        "cameras": {"rgb": env.unwrapped.options.camera,
+                                    **({} if rig is None else EXTRA_CAMERAS)},
+                        "tactile_channels": int(env.unwrapped.tactile_channels),
+                        "expert": type(expert).__name__, "control_hz": 20,
+                    }
+                    mode = "a" if (args.resume and out.exists()) else "w"
+                    writer = DemoWriter(out, schema, attrs=attrs, mode=mode)
+                writer.add_episode(ep, seed=seed)
+                kept += 1
+                bar.update(1)
+            if writer is not None:  # progress record (atomic attrs write)
+                info = dict(writer.root.attrs["vitas_demo"])
+                info["collection"] = {"attempts": attempts, "kept": kept,
+                                      "success_rate": kept / max(attempts, 1)}
+                writer.root.attrs["vitas_demo"] = info
+            bar.set_postfix(attempts=attempts, success=f"{kept - done}/{attempts - attempts0}")
+    finally:
+        bar.close()
+        if rig is not None:
+            rig.close()
+        env.close()
+    n_new = attempts - attempts0
+    report = {
+        "task": args.task, "out": str(out), "kept": kept, "attempts": attempts,
+        "success_rate": (kept - done) / max(n_new, 1), "seconds": round(time.time() - t0, 1),
+    }
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(list(sys.argv[1:] if argv is None else argv))
+    report = collect(args)
+    print(json.dumps(report))
+    print(
+        f"vitas collect: {args.task}: expert success {report['success_rate']:.0%} "
+        f"({report['kept']} demos kept in {report['out']}, {report['attempts']} attempts)"
+    )
+    if report["kept"] < args.episodes:
+        print(f"vitas collect: only {report['kept']}/{args.episodes} successful episodes "
+              f"within {report['attempts']} attempts", file=sys.stderr)
+        return 1
+    return 0

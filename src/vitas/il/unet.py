@@ -1,0 +1,172 @@
+"""1-D conditional U-Net over action sequences (the noise-prediction network of Diffusion Policy).
+
+Architecture (Chi et al. 2023, Sec. 3.2, "CNN-based"; our own implementation):
+
+  step k  -> sinusoidal embedding (step_embed_dim) -> Linear -> Mish -> Linear   [B, step_embed_dim]
+  cond    =  concat(step embedding, global_cond)                                 [B, cond_dim]
+  x [B, T, A] -> channels-first [B, A, T] -> down path (2 residual blocks + stride-2 conv per
+  level, no downsampling at the last level) -> 2 mid blocks -> up path (skip concat, 2 residual
+  blocks + transposed conv) -> Conv1dBlock -> 1x1 conv -> [B, T, A] (predicted noise epsilon).
+
+Every residual block is Conv1d(k) + GroupNorm + Mish twice, with FiLM conditioning between the
+two convolutions: (scale, bias) = Linear(Mish(cond)); h = scale * h + bias (per channel).
+The horizon T must be divisible by 2 ** (len(down_dims) - 1).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+
+class SinusoidalStepEmbedding(nn.Module):
+    """Diffusion step k [B] (int or float) -> [B, dim] (sin half, cos half; as in Transformers)."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        if dim < 2 or dim % 2:
+            raise ValueError(f"step embedding dim must be an even int >= 2, got {dim}")
+        self.dim = dim
+
+    def forward(self, k: Tensor) -> Tensor:
+        half = self.dim // 2
+        freq = torch.exp(
+            -math.log(10000.0) * torch.arange(half, device=k.device, dtype=torch.float32) / (half - 1 if half > 1 else 1)
+        )
+        arg = k.float()[:, None] * freq[None, :]
+        return torch.cat([arg.sin(), arg.cos()], dim=-1)
+
+
+class Conv1dBlock(nn.Sequential):
+    """Conv1d(k, same padding) -> GroupNorm(groups) -> Mish. [B, Cin, T] -> [B, Cout, T]."""
+
+    def __init__(self, c_in: int, c_out: int, kernel_size: int, groups: int) -> None:
+        super().__init__(
+            nn.Conv1d(c_in, c_out, kernel_size, padding=kernel_size // 2),
+            nn.GroupNorm(groups, c_out),
+            nn.Mish(),
+        )
+
+
+class FiLMResBlock(nn.Module):
+    """Residual block with FiLM conditioning. x [B, Cin, T], cond [B, cond_dim] -> [B, Cout, T]."""
+
+    def __init__(self, c_in: int, c_out: int, cond_dim: int, kernel_size: int, groups: int) -> None:
+        super().__init__()
+        self.block1 = Conv1dBlock(c_in, c_out, kernel_size, groups)
+        self.block2 = Conv1dBlock(c_out, c_out, kernel_size, groups)
+        self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out))  # -> (scale, bias)
+        self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+
+    def forward(self, x: Tensor, cond: Tensor) -> Tensor:
+        h = self.block1(x)
+        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)  # [B, Cout, 1] each
+        h = self.block2(scale * h + bias)
+        return h + self.skip(x)
+
+
+class ConditionalUnet1D(nn.Module):
+    """Noise predictor eps_theta(x_k, k, cond) over action sequences.
+
+    Args:
+        action_dim: A, size of one action.
+        global_cond_dim: G, size of the observation feature (n_obs_steps frames, flattened).
+        down_dims: channel width per U-Net level (DP image tasks: (512, 1024, 2048); the vitas
+            default (64, 128, 256) keeps DDIM-16 inference under 100 ms on a 2-core CPU).
+        kernel_size: Conv1d kernel (DP: 5). n_groups: GroupNorm groups (DP: 8).
+        step_embed_dim: size of the sinusoidal step embedding (DP: 128).
+    """
+
+    def __init__(
+        self,
+        action_dim: int,
+        global_cond_dim: int,
+        down_dims: tuple[int, ...] = (64, 128, 256),
+        kernel_size: int = 5,
+        n_groups: int = 8,
+        step_embed_dim: int = 128,
+    ) -> None:
+        super().__init__()
+        if action_dim < 1:
+            raise ValueError(f"action_dim must be >= 1, got {action_dim}")
+        if global_cond_dim < 0:
+            raise ValueError(f"global_cond_dim must be >= 0, got {global_cond_dim}")
+        if not down_dims or any(d < 1 or d % n_groups for d in down_dims):
+            raise ValueError(
+                f"down_dims={tuple(down_dims)} must be non-empty and each a multiple of n_groups={n_groups}"
+            )
+        if kernel_size < 1 or kernel_size % 2 == 0:
+            raise ValueError(f"kernel_size must be an odd int >= 1, got {kernel_size}")
+        self.action_dim, self.global_cond_dim = action_dim, global_cond_dim
+        self.down_dims = tuple(int(d) for d in down_dims)
+        self.step_encoder = nn.Sequential(
+            SinusoidalStepEmbedding(step_embed_dim),
+            nn.Linear(step_embed_dim, 4 * step_embed_dim),
+            nn.Mish(),
+            nn.Linear(4 * step_embed_dim, step_embed_dim),
+        )
+        cond_dim = step_embed_dim + global_cond_dim
+        dims = [action_dim, *self.down_dims]
+        pairs = list(zip(dims[:-1], dims[1:]))
+        n = len(pairs)
+
+        def res(a: int, b: int) -> FiLMResBlock:
+            return FiLMResBlock(a, b, cond_dim, kernel_size, n_groups)
+
+        self.down = nn.ModuleList()
+        for i, (a, b) in enumerate(pairs):
+            last = i == n - 1
+            self.down.append(nn.ModuleList([
+                res(a, b), res(b, b),
+                nn.Conv1d(b, b, 3, stride=2, padding=1) if not last else nn.Identity(),
+            ]))
+        mid = self.down_dims[-1]
+        self.mid = nn.ModuleList([res(mid, mid), res(mid, mid)])
+        self.up = nn.ModuleList()
+        for a, b in reversed(pairs[1:]):  # n - 1 levels, each undoing one stride-2 conv
+            self.up.append(nn.ModuleList([
+                res(2 * b, a), res(a, a), nn.ConvTranspose1d(a, a, 4, stride=2, padding=1),
+            ]))
+        d0 = self.down_dims[0]
+        self.final = nn.Sequential(Conv1dBlock(d0, d0, kernel_size, n_groups), nn.Conv1d(d0, action_dim, 1))
+
+    @property
+    def horizon_multiple(self) -> int:
+        """The horizon must be a multiple of this (one halving per level but the last)."""
+        return 2 ** (len(self.down_dims) - 1)
+
+    def forward(self, sample: Tensor, timestep: Tensor | int, global_cond: Tensor | None = None) -> Tensor:
+        """sample [B, T, A] noisy actions, timestep [B] or scalar, global_cond [B, G] -> eps [B, T, A]."""
+        if sample.dim() != 3 or sample.shape[-1] != self.action_dim:
+            raise ValueError(
+                f"sample must have shape [B, T, {self.action_dim}], got {tuple(sample.shape)}"
+            )
+        b, t, _ = sample.shape
+        if t % self.horizon_multiple:
+            raise ValueError(
+                f"horizon T={t} must be a multiple of {self.horizon_multiple} for "
+                f"down_dims={self.down_dims}"
+            )
+        if not torch.is_tensor(timestep):
+            timestep = torch.tensor([timestep], device=sample.device)
+        timestep = timestep.to(sample.device).reshape(-1).expand(b)
+        cond = self.step_encoder(timestep)
+        if self.global_cond_dim:
+            if global_cond is None or tuple(global_cond.shape) != (b, self.global_cond_dim):
+                got = None if global_cond is None else tuple(global_cond.shape)
+                raise ValueError(f"global_cond must have shape [{b}, {self.global_cond_dim}], got {got}")
+            cond = torch.cat([cond, global_cond], dim=-1)
+        x = sample.transpose(1, 2)  # [B, A, T]
+        skips = []  # the finest level's skip is unused: n levels down, n - 1 up (as in DP)
+        for r1, r2, down in self.down:
+            x = r2(r1(x, cond), cond)
+            skips.append(x)
+            x = down(x)
+        for r in self.mid:
+            x = r(x, cond)
+        for r1, r2, up in self.up:
+            x = torch.cat([x, skips.pop()], dim=1)
+            x = up(r2(r1(x, cond), cond))
+        return self.final(x).transpose(1, 2)

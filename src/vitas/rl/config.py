@@ -1,0 +1,266 @@
+"""PPO training configuration: one typed dataclass, two named presets (``cpu``, ``paper``).
+
+Every field is a command-line flag of ``vitas train`` (via tyro; the field docstrings are the
+``--help`` text). ``--preset NAME`` picks the defaults the other flags then override::
+
+  vitas train                                  # cpu preset, insertion-easy, ViTaS
+  vitas train --preset paper --task insertion  # the released code's PPO settings
+  vitas train --num-envs 4 --method-options k=5 tau=0.1 --env-options noise=0.05
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import json
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Literal
+
+PRESET_NAMES = ("cpu", "paper")
+
+
+def parse_kv(items: tuple[str, ...] | list[str], what: str) -> dict[str, Any]:
+    """``("k=5", "tau=0.1", "variant=paper")`` -> ``{"k": 5, "tau": 0.1, "variant": "paper"}``.
+
+    Values are read as JSON (numbers, true/false/null, lists) and fall back to plain strings;
+    ``True`` / ``False`` / ``None`` are accepted too.
+    """
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"{what}: {item!r} is not of the form key=value")
+        k, v = item.split("=", 1)
+        k = k.strip()
+        if not k.isidentifier():
+            raise ValueError(f"{what}: {k!r} is not a valid option name")
+        lit = {"True": True, "False": False, "None": None}
+        if v in lit:
+            out[k] = lit[v]
+            continue
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+@dataclass
+class TrainConfig:
+    """Train a policy with PPO on a tactile task (ViTaS representation by default)."""
+
+    # --- what to train ---------------------------------------------------------------------
+    task: str = "insertion-easy"
+    """task name (``vitas envs`` lists them)"""
+    method: str = "vitas"
+    """representation method (``vitas methods`` lists them)"""
+    seed: int = 1
+    """random seed (torch, numpy, python, environments)"""
+    total_steps: int = 300_000
+    """total environment steps (summed over the vectorised environments)"""
+    run_dir: str | None = None
+    """run folder; default: <runs-root>/<task>__<method>__s<seed>__<UTC time>"""
+    runs_root: str = "runs"
+    """parent folder of default run folders"""
+    preset: Literal["cpu", "paper"] = "cpu"
+    """named defaults: 'cpu' (tuned for 2-core CPUs) or 'paper' (the released code's PPO)"""
+
+    # --- environments ----------------------------------------------------------------------
+    num_envs: int = 8
+    """number of parallel environments"""
+    num_steps: int = 128
+    """rollout length per environment per update (rollout = num_envs x num_steps samples)"""
+    frame_stack: int = 4
+    """stacked observation frames"""
+    vector: Literal["sync", "async"] = "sync"
+    """'sync': all environments in this process; 'async': one subprocess per environment"""
+    env_options: tuple[str, ...] = ()
+    """task options as key=value (e.g. noise=0.05 image_size=64)"""
+
+    # --- PPO -------------------------------------------------------------------------------
+    minibatch_size: int = 256
+    """samples per minibatch (one encoder forward + one optimizer step each)"""
+    update_epochs: int = 4
+    """passes over each rollout"""
+    learning_rate: float = 3e-4
+    """Adam learning rate (encoders, auxiliary heads and actor-critic share one optimizer)"""
+    anneal_lr: bool = False
+    """linearly anneal the learning rate to 0 over total_steps"""
+    adam_eps: float = 1e-5
+    """Adam epsilon"""
+    gamma: float = 0.99
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """GAE lambda"""
+    clip_coef: float = 0.2
+    """surrogate clipping coefficient epsilon"""
+    clip_vloss: bool = True
+    """clip the value loss around the rollout's values (cleanrl/PPO2 style); False: plain MSE"""
+    ent_coef: float = 0.0
+    """entropy bonus coefficient"""
+    vf_coef: float = 0.5
+    """value loss coefficient"""
+    max_grad_norm: float = 0.5
+    """global gradient-norm clip"""
+    norm_adv: bool = True
+    """normalise advantages per minibatch"""
+    norm_reward: bool = True
+    """divide rewards by a running std of the discounted return (as gymnasium NormalizeReward)"""
+    target_kl: float | None = None
+    """stop the epochs of an update early when the approximate KL exceeds this (None: never)"""
+    log_std_init: float = 0.0
+    """initial log standard deviation of the Gaussian policy (state-independent)"""
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """hidden layer sizes of the actor and critic MLPs (Tanh) on the method's features"""
+
+    # --- representation --------------------------------------------------------------------
+    method_options: tuple[str, ...] = ()
+    """options of the method as key=value, applied over the preset's (e.g. k=5 tau=0.1)"""
+
+    # --- runtime ---------------------------------------------------------------------------
+    device: str = "auto"
+    """torch device: auto (CUDA, else MPS, else CPU), cpu, cuda, cuda:N, mps"""
+    torch_threads: int = 0
+    """torch intra-op threads (0: torch's default)"""
+    checkpoint_every: int = 25_000
+    """save a checkpoint every this many environment steps (and always at the end)"""
+    keep_checkpoints: int = 3
+    """how many of the newest periodic checkpoints to keep (step 0 and final are kept too)"""
+    eval_episodes: int = 20
+    """episodes of the final evaluation (deterministic policy); 0 to skip"""
+    progress: bool = True
+    """show a progress bar"""
+
+    def __post_init__(self) -> None:
+        def need(cond: bool, name: str, allowed: str) -> None:
+            if not cond:
+                raise ValueError(f"{name}={getattr(self, name)!r} is invalid; allowed: {allowed}")
+
+        need(self.preset in PRESET_NAMES, "preset", " | ".join(PRESET_NAMES))
+        need(isinstance(self.task, str) and bool(self.task), "task", "a task name")
+        need(isinstance(self.method, str) and bool(self.method), "method", "a method name")
+        need(self.total_steps > 0, "total_steps", "an integer > 0")
+        need(self.num_envs >= 1, "num_envs", "an integer >= 1")
+        need(self.num_steps >= 1, "num_steps", "an integer >= 1")
+        need(self.frame_stack >= 1, "frame_stack", "an integer >= 1")
+        need(self.vector in ("sync", "async"), "vector", "sync | async")
+        need(self.minibatch_size >= 2, "minibatch_size", "an integer >= 2")
+        if self.minibatch_size > self.batch_size:
+            raise ValueError(
+                f"minibatch_size={self.minibatch_size} is larger than the rollout "
+                f"(num_envs x num_steps = {self.num_envs} x {self.num_steps} = {self.batch_size}); "
+                f"allowed: 2..{self.batch_size}"
+            )
+        need(self.update_epochs >= 1, "update_epochs", "an integer >= 1")
+        need(self.learning_rate > 0 and math.isfinite(self.learning_rate), "learning_rate", "> 0")
+        need(self.adam_eps > 0, "adam_eps", "> 0")
+        need(0.0 <= self.gamma <= 1.0, "gamma", "[0, 1]")
+        need(0.0 <= self.gae_lambda <= 1.0, "gae_lambda", "[0, 1]")
+        need(self.clip_coef > 0, "clip_coef", "> 0")
+        need(self.ent_coef >= 0, "ent_coef", ">= 0")
+        need(self.vf_coef >= 0, "vf_coef", ">= 0")
+        need(self.max_grad_norm > 0, "max_grad_norm", "> 0")
+        need(self.target_kl is None or self.target_kl > 0, "target_kl", "None or > 0")
+        need(math.isfinite(self.log_std_init), "log_std_init", "a finite float")
+        need(
+            len(self.hidden_sizes) >= 1 and all(h >= 1 for h in self.hidden_sizes),
+            "hidden_sizes", "one or more positive integers",
+        )
+        need(self.torch_threads >= 0, "torch_threads", "an integer >= 0")
+        need(self.checkpoint_every >= 1, "checkpoint_every", "an integer >= 1")
+        need(self.keep_checkpoints >= 1, "keep_checkpoints", "an integer >= 1")
+        need(self.eval_episodes >= 0, "eval_episodes", "an integer >= 0")
+        self.env_options = tuple(self.env_options)
+        self.method_options = tuple(self.method_options)
+        self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
+        parse_kv(self.env_options, "env_options")  # validate the syntax now
+        parse_kv(self.method_options, "method_options")
+
+    # --- derived values --------------------------------------------------------------------
+    @property
+    def batch_size(self) -> int:
+        """Samples per rollout: num_envs x num_steps."""
+        return self.num_envs * self.num_steps
+
+    @property
+    def num_minibatches(self) -> int:
+        """Minibatches per epoch (the rollout's last partial minibatch is dropped)."""
+        return self.batch_size // self.minibatch_size
+
+    @property
+    def num_updates(self) -> int:
+        """Rollout+update iterations needed to reach total_steps (rounded up)."""
+        return -(-self.total_steps // self.batch_size)
+
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        return parse_kv(self.env_options, "env_options")
+
+    @property
+    def method_kwargs(self) -> dict[str, Any]:
+        """The preset's method options for this method, updated by ``method_options``."""
+        base = preset_method_options(self.preset, self.method)
+        base.update(parse_kv(self.method_options, "method_options"))
+        return base
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["env_options"] = list(self.env_options)
+        d["method_options"] = list(self.method_options)
+        d["hidden_sizes"] = list(self.hidden_sizes)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown config field(s) {unknown}; valid: {sorted(names)}")
+        d = dict(d)
+        for k in ("env_options", "method_options", "hidden_sizes"):
+            if k in d:
+                d[k] = tuple(d[k])
+        return cls(**d)
+
+
+# The `paper` preset: the released ViTaS code's PPO (shared/notes/reference_implementations.md).
+_PAPER = dict(
+    num_envs=32, num_steps=128, minibatch_size=512, update_epochs=10, learning_rate=1e-4,
+    adam_eps=1e-5, gamma=0.99, gae_lambda=0.95, clip_coef=0.2, ent_coef=0.0, vf_coef=0.5,
+    max_grad_norm=0.5, total_steps=3_000_000, frame_stack=4, norm_reward=True, clip_vloss=True,
+    anneal_lr=False, vector="async", checkpoint_every=100_000, hidden_sizes=(256, 256),
+)
+
+# The `cpu` preset: tuned for a 2-core CPU (see docs/training.md for the measured curve).
+_CPU = dict(
+    num_envs=8, num_steps=128, minibatch_size=256, update_epochs=4, learning_rate=3e-4,
+    adam_eps=1e-5, gamma=0.99, gae_lambda=0.95, clip_coef=0.2, ent_coef=0.0, vf_coef=0.5,
+    max_grad_norm=0.5, total_steps=300_000, frame_stack=4, norm_reward=True, clip_vloss=True,
+    anneal_lr=False, vector="sync", checkpoint_every=25_000, hidden_sizes=(256, 256),
+    torch_threads=1,
+)
+
+PRESETS: dict[str, dict[str, Any]] = {"paper": _PAPER, "cpu": _CPU}
+
+# Method options each preset passes to build_method, by method-name pattern (fnmatch, first
+# match wins); `--method-options` entries are applied on top. Unmatched methods get their own
+# defaults. The cpu preset uses the small encoder / CVAE widths (vitas.nets: ~8x fewer FLOPs).
+_SMALL = {"encoder_size": "small", "cvae_size": "small"}
+PRESET_METHOD_OPTIONS: dict[str, dict[str, dict[str, Any]]] = {
+    "paper": {},
+    "cpu": {"vitas*": _SMALL, "cnn": {"encoder_size": "small"}},
+}
+
+
+def preset_method_options(preset: str, method: str) -> dict[str, Any]:
+    """The method options preset ``preset`` gives method ``method`` (empty when none)."""
+    for pattern, opts in PRESET_METHOD_OPTIONS.get(preset, {}).items():
+        if fnmatch.fnmatchcase(method, pattern):
+            return dict(opts)
+    return {}
+
+
+def preset_config(name: str = "cpu", **overrides: Any) -> TrainConfig:
+    """The TrainConfig of preset ``name`` with ``overrides`` applied (ValueError on bad names)."""
+    if name not in PRESETS:
+        raise ValueError(f"preset={name!r} is unknown; allowed: {' | '.join(PRESET_NAMES)}")
+    return TrainConfig(**{**PRESETS[name], "preset": name, **overrides})

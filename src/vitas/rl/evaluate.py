@@ -1,0 +1,177 @@
+"""``vitas eval RUN_DIR_OR_CHECKPOINT --episodes N [--video FILE]``: evaluate a PPO policy.
+
+Prints one JSON object: {"success_rate", "ci95": [lo, hi] (Wilson score interval),
+"mean_return", "std_return", "mean_length", "episodes", "checkpoint", "step", "task"}.
+
+The policy acts deterministically (the Gaussian's mean, clipped to [-1, 1]) unless
+``--stochastic``. Episodes are spread evenly over the evaluation environments and each
+environment counts only its first episodes, so short (e.g. successful) episodes are not
+over-represented. ``--video out.gif`` (or .mp4 when imageio-ffmpeg is installed) writes the
+camera frames of environment 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from vitas.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint, load_module_state, unprefixed
+from vitas.device import pick_device
+from vitas.envs.vector import make_vector_env, task_env_fns
+from vitas.methods.base import Method
+from vitas.rl.config import TrainConfig
+from vitas.rl.ppo import ActorCritic, clip_action
+from vitas.spec import ObsSpec
+
+CKPT_KIND = "ppo"
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A run folder (-> its newest checkpoint) or a checkpoint path -> checkpoint base path."""
+    p = Path(path)
+    if p.is_dir():
+        folder = p / "checkpoints" if (p / "checkpoints").is_dir() else p
+        base = latest_checkpoint(folder, kind=CKPT_KIND)
+        if base is None:
+            raise CheckpointError(f"no valid PPO checkpoint found in {folder}")
+        return base
+    base = p.with_suffix("") if p.suffix in (".json", ".safetensors") else p
+    if not base.with_suffix(".json").is_file():
+        raise CheckpointError(f"{path} is neither a run folder nor a checkpoint (.json missing)")
+    return base
+
+
+def load_agent(base: Path, device: torch.device) -> tuple[Method, ActorCritic, TrainConfig, dict]:
+    """Rebuild the method and actor-critic of a checkpoint and load their weights."""
+    from vitas.rl.train import build_agent
+
+    tensors, meta = load_checkpoint(base, kind=CKPT_KIND)
+    cfg = TrainConfig.from_dict(meta["config"])
+    spec = ObsSpec(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["spec"].items()})
+    method, policy = build_agent(meta["method"], meta["method_kwargs"], spec, meta["action_dim"], cfg, device)
+    load_module_state(method, unprefixed("method", tensors), f"method {meta['method']!r}")
+    load_module_state(policy, unprefixed("policy", tensors), "actor-critic")
+    return method, policy, cfg, meta
+
+
+@torch.no_grad()
+def evaluate_policy(
+    method: Method, policy: ActorCritic, cfg: TrainConfig, episodes: int, seed: int,
+    device: torch.device, num_envs: int | None = None, deterministic: bool = True,
+    video: str | Path | None = None, vector: str = "sync",
+) -> dict[str, Any]:
+    """Run ``episodes`` episodes of ``cfg.task``; returns the statistics (see module doc)."""
+    from vitas.rl.train import obs_to_torch, wilson_interval
+
+    if episodes < 1:
+        raise ValueError(f"episodes={episodes} is invalid; allowed: >= 1")
+    n = min(episodes, num_envs or min(cfg.num_envs, 8))
+    quota = np.full(n, episodes // n)
+    quota[: episodes % n] += 1
+    fns = task_env_fns(cfg.task, n, seed, cfg.frame_stack, cfg.env_kwargs)
+    envs = make_vector_env(fns, vector)
+    method.eval()
+    policy.eval()
+    returns: list[float] = []
+    successes: list[bool] = []
+    lengths: list[int] = []
+    frames: list[np.ndarray] = []
+    done_count = np.zeros(n, np.int64)
+    ep_ret = np.zeros(n)
+    ep_len = np.zeros(n, np.int64)
+    env_errors = 0
+    try:
+        obs, _ = envs.reset(seed=[seed + i for i in range(n)])
+        while (done_count < quota).any():
+            if video is not None and done_count[0] < quota[0] and "rgb" in obs:
+                frames.append(obs["rgb"][0, -1])
+            feats = method.encode(obs_to_torch(obs, device))
+            action = policy.dist(feats).mean if deterministic else policy.dist(feats).sample()
+            obs, reward, term, trunc, infos = envs.step(clip_action(action.cpu().numpy()))
+            ep_ret += reward
+            ep_len += 1
+            done = np.logical_or(term, trunc)
+            fi = infos.get("final_info", {})
+            for i in np.flatnonzero(done):
+                err = bool(fi.get("env_error", np.zeros(n))[i]) if "env_error" in fi else False
+                env_errors += int(err)
+                if done_count[i] < quota[i] and not err:
+                    succ = bool(fi["is_success"][i]) if "is_success" in fi else False
+                    returns.append(float(ep_ret[i]))
+                    successes.append(succ)
+                    lengths.append(int(ep_len[i]))
+                    done_count[i] += 1
+                ep_ret[i], ep_len[i] = 0.0, 0
+    finally:
+        envs.close()
+    k = int(np.sum(successes))
+    lo, hi = wilson_interval(k, len(successes))
+    result = {
+        "success_rate": k / len(successes), "ci95": [round(lo, 4), round(hi, 4)],
+        "mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)),
+        "mean_length": float(np.mean(lengths)), "episodes": len(successes), "successes": k,
+        "task": cfg.task, "deterministic": deterministic, "env_errors": env_errors,
+    }
+    if video is not None and frames:
+        result["video"] = str(write_video(video, frames))
+    return result
+
+
+def write_video(path: str | Path, frames: list[np.ndarray], fps: int = 20) -> Path:
+    """Write uint8 [H, W, 3] frames to a GIF (always) or MP4 (needs imageio-ffmpeg)."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".gif":
+        imageio.mimsave(path, frames, duration=1000 / fps, loop=0)
+    else:
+        try:
+            imageio.mimsave(path, frames, fps=fps)
+        except Exception as e:  # noqa: BLE001 - no video backend for this suffix
+            raise ValueError(f"cannot write video {str(path)!r} ({e}); use a .gif file name") from e
+    return path
+
+
+def evaluate_checkpoint(
+    path: str | Path, episodes: int = 20, seed: int = 10_000, device: str = "auto",
+    video: str | Path | None = None, deterministic: bool = True, num_envs: int | None = None,
+) -> dict[str, Any]:
+    """Evaluate a run folder or checkpoint; returns the statistics plus checkpoint and step."""
+    base = resolve_checkpoint(path)
+    dev = pick_device(device)
+    method, policy, cfg, meta = load_agent(base, dev)
+    res = evaluate_policy(method, policy, cfg, episodes, seed, dev, num_envs, deterministic, video)
+    res["checkpoint"] = str(base) + ".json"
+    res["step"] = int(meta["counters"]["global_step"])
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="vitas eval", description=__doc__.split("\n\n")[0])
+    p.add_argument("path", help="run folder (newest checkpoint) or checkpoint file")
+    p.add_argument("--episodes", type=int, default=20, help="number of episodes (default 20)")
+    p.add_argument("--video", default=None, help="write env 0's episodes to this .gif/.mp4")
+    p.add_argument("--seed", type=int, default=10_000, help="environment seed (default 10000)")
+    p.add_argument("--device", default="auto", help="torch device (default auto)")
+    p.add_argument("--num-envs", type=int, default=None, help="parallel eval environments")
+    p.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
+    args = p.parse_args(argv)
+    try:
+        res = evaluate_checkpoint(args.path, args.episodes, args.seed, args.device, args.video,
+                                  not args.stochastic, args.num_envs)
+    except (ValueError, CheckpointError) as e:
+        print(f"vitas eval: error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,58 @@
+"""Smoke: `vitas train` a few hundred steps of ViTaS on the real tactile task insertion-easy
+(subprocess, as a user runs it), every loss term finite in metrics.jsonl, then `vitas eval`."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+VITAS = [sys.executable, "-m", "vitas.cli"]
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+def _run(args, timeout=400):
+    return subprocess.run(VITAS + args, env=ENV, capture_output=True, text=True, timeout=timeout)
+
+
+def test_train_then_eval_insertion_easy(tmp_path):
+    run = tmp_path / "run"
+    p = _run(["train", "--task", "insertion-easy", "--method", "vitas", "--seed", "3",
+              "--total-steps", "256", "--num-envs", "2", "--num-steps", "128",
+              "--minibatch-size", "64", "--update-epochs", "1", "--run-dir", str(run),
+              "--eval-episodes", "0", "--no-progress"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "run folder:" in p.stderr and "curve:" in p.stderr and "checkpoint:" in p.stderr
+    summary = json.loads(p.stdout)
+    assert summary["steps"] == 256 and Path(summary["curve"]).is_file()
+
+    recs = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in recs] == [256]
+    rec = recs[0]
+    # PPO's terms and every named term of the ViTaS representation (Eq. 8)
+    for key in ("losses/policy_loss", "losses/value_loss", "losses/entropy", "losses/loss_con",
+                "losses/loss_recon", "losses/loss_kl", "losses/total_loss", "sps",
+                "charts/env_errors"):
+        assert key in rec and math.isfinite(rec[key]), key
+    assert "charts/episodic_return" in rec and "charts/success_rate" in rec
+    assert rec["update_index"] == 4 and rec["charts/env_errors"] == 0
+    assert json.loads((run / "config.json").read_text())["method_kwargs"]["encoder_size"] == "small"
+    assert any((run / "tb").iterdir())
+
+    gif = tmp_path / "ep.gif"
+    p = _run(["eval", str(run), "--episodes", "2", "--video", str(gif)])
+    assert p.returncode == 0, p.stderr[-3000:]
+    res = json.loads(p.stdout)
+    assert res["episodes"] == 2 and 0.0 <= res["success_rate"] <= 1.0
+    assert res["ci95"][0] <= res["success_rate"] <= res["ci95"][1]
+    assert math.isfinite(res["mean_return"]) and res["step"] == 256
+    assert gif.stat().st_size > 1000
+
+
+def test_eval_of_a_corrupt_checkpoint_is_a_clear_error(tmp_path):
+    (tmp_path / "step_0000000001.json").write_text("{not json")
+    p = _run(["eval", str(tmp_path / "step_0000000001.json")], timeout=60)
+    assert p.returncode == 2 and "corrupt" in p.stderr
