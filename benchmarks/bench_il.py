@@ -34,7 +34,8 @@ def batch(b: int, horizon: int = 16, device: str = "cpu") -> dict:
             "action": (torch.rand(b, horizon, 7, generator=g) * 2 - 1).to(device)}
 
 
-def timed(fn, repeats: int) -> float:
+def timed(fn, repeats: int) -> tuple[float, float]:
+    """(median, minimum) seconds per call; the minimum is the least disturbed by other load."""
     fn()  # warm-up
     ts = []
     for _ in range(repeats):
@@ -43,7 +44,7 @@ def timed(fn, repeats: int) -> float:
         if torch.cuda.is_available():
             torch.cuda.synchronize()
         ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+    return statistics.median(ts), min(ts)
 
 
 def bench(encoder: str, args: argparse.Namespace) -> dict:
@@ -60,23 +61,24 @@ def bench(encoder: str, args: argparse.Namespace) -> dict:
         opt.step()
 
     p.train()
-    t_train = timed(train_step, args.train_iters)
+    t_train = timed(train_step, args.train_iters)[0] if args.train_iters else float("nan")
     p.eval()
     ob = {k: v[:1] for k, v in batch(1, device=args.device)["obs"].items()}
     lat = {}
-    for name, kw, reps in (("ddim16", dict(inference="ddim", num_inference_steps=16), args.repeats),
-                           ("ddim8", dict(inference="ddim", num_inference_steps=8), args.repeats),
-                           ("ddpm100", dict(inference="ddpm"), max(3, args.repeats // 3))):
-        lat[name] = 1e3 * timed(lambda: p.predict_action(ob, **kw), reps)
+    for name, kw, reps in (("ddim16", {"inference": "ddim", "num_inference_steps": 16}, args.repeats),
+                           ("ddim8", {"inference": "ddim", "num_inference_steps": 8}, args.repeats),
+                           ("ddpm100", {"inference": "ddpm"}, max(3, args.repeats // 3))):
+        med, best = timed(lambda kw=kw: p.predict_action(ob, **kw), reps)
+        lat[name], lat[name + "_min"] = 1e3 * med, 1e3 * best
     return {"encoder": encoder, "params_M": n_params / 1e6, "train_updates_per_s": 1.0 / t_train,
             "batch": args.batch, **{f"latency_ms_{k}": v for k, v in lat.items()}}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--threads", type=int, default=0, help="torch threads (0 = default)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (0 = torch default; 1 is faster on a loaded 2-core machine)")
     ap.add_argument("--batch", type=int, default=64, help="training batch size (DP: 64)")
-    ap.add_argument("--train-iters", type=int, default=5)
+    ap.add_argument("--train-iters", type=int, default=3, help="timed training updates (0 = skip)")
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--encoders", default="vitas,cnn,transformer")
@@ -87,12 +89,14 @@ def main() -> None:
     rows = [bench(e, args) for e in args.encoders.split(",")]
     dev = torch.cuda.get_device_name(0) if args.device.startswith("cuda") else platform.processor() or platform.machine()
     head = (f"Device: {args.device} ({dev}), torch {torch.__version__}, {torch.get_num_threads()} threads; "
-            f"default network (U-Net down_dims {DiffusionPolicyConfig().down_dims}), medians.\n\n")
-    lines = ["| encoder | params (M) | train updates/s (batch %d) | DDIM 16 (ms) | DDIM 8 (ms) | DDPM 100 (ms) |" % args.batch,
-             "|---|---|---|---|---|---|"]
+            f"default network (U-Net down_dims {DiffusionPolicyConfig().down_dims}); median (minimum) over "
+            f"{args.repeats} calls, batch 1.\n\n")
+    lines = [f"| encoder | params (M) | train updates/s (batch {args.batch}) | DDIM 16 ms (min) | "
+             "DDIM 8 ms (min) | DDPM 100 ms (min) |", "|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['encoder']} | {r['params_M']:.1f} | {r['train_updates_per_s']:.2f} | "
-                     f"{r['latency_ms_ddim16']:.0f} | {r['latency_ms_ddim8']:.0f} | {r['latency_ms_ddpm100']:.0f} |")
+        lat = " | ".join(f"{r[f'latency_ms_{k}']:.0f} ({r[f'latency_ms_{k}_min']:.0f})"
+                         for k in ("ddim16", "ddim8", "ddpm100"))
+        lines.append(f"| {r['encoder']} | {r['params_M']:.1f} | {r['train_updates_per_s']:.2f} | {lat} |")
     text = head + "\n".join(lines) + "\n"
     print(text)
     print(json.dumps(rows))

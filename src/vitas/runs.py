@@ -18,8 +18,9 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from vitas.checkpoint import _json_default, atomic_write_text
 
@@ -83,7 +84,7 @@ class RunFolder:
         self.path = Path(path)
 
     @classmethod
-    def create(cls, path: str | Path, config: dict[str, Any]) -> "RunFolder":
+    def create(cls, path: str | Path, config: dict[str, Any]) -> RunFolder:
         """Make a new run folder holding ``config.json``.
 
         Refuses (ValueError) a folder that exists and is not empty, so an old run is never
@@ -102,7 +103,7 @@ class RunFolder:
         return run
 
     @classmethod
-    def open(cls, path: str | Path) -> "RunFolder":
+    def open(cls, path: str | Path) -> RunFolder:
         """An existing run folder (ValueError when it has no config.json)."""
         run = cls(path)
         if not run.config_path.is_file():

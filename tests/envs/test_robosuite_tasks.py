@@ -164,17 +164,34 @@ def test_pad_normals_point_at_the_other_finger(lift_env):
         assert normal @ to_other / np.linalg.norm(to_other) > 0.99
 
 
+def _world_vertices(m, d, geom: int) -> np.ndarray:
+    mesh = m.geom_dataid[geom]
+    v = m.mesh_vert[m.mesh_vertadr[mesh] : m.mesh_vertadr[mesh] + m.mesh_vertnum[mesh]]
+    return d.geom_xpos[geom] + v @ d.geom_xmat[geom].reshape(3, 3).T
+
+
 def test_light_robot_twins_match_collision_geoms_and_keep_mass():
     light, full = make("lift", seed=0), make("lift", seed=0, light_robot=False)
     try:
         m, d = light.unwrapped._model, light.unwrapped._data
         twins = [m.geom(i).name for i in range(m.ngeom) if m.geom(i).name.endswith(LIGHT_SUFFIX)]
         assert len(twins) >= 8
+        hulls = 0
         for name in twins:
             t, c = m.geom(name).id, m.geom(name[: -len(LIGHT_SUFFIX)]).id
             assert m.geom_group[t] == 1 and m.geom_contype[t] == 0 and m.geom_conaffinity[t] == 0
-            np.testing.assert_allclose(d.geom_xpos[t], d.geom_xpos[c], atol=1e-9)
-            np.testing.assert_allclose(d.geom_xmat[t], d.geom_xmat[c], atol=1e-9)
+            if m.geom_type[t] == 7 and m.geom_dataid[t] != m.geom_dataid[c]:
+                # drawn with a convex hull of the collision mesh: every hull vertex is one of
+                # the collision mesh's vertices, in the world
+                hulls += 1
+                vt, vc = _world_vertices(m, d, t), _world_vertices(m, d, c)
+                assert m.mesh_facenum[m.geom_dataid[t]] < m.mesh_facenum[m.geom_dataid[c]]
+                dist = np.linalg.norm(vt[:, None, :] - vc[None, :, :], axis=2).min(axis=1)
+                assert dist.max() < 1e-6
+            else:
+                np.testing.assert_allclose(d.geom_xpos[t], d.geom_xpos[c], atol=1e-9)
+                np.testing.assert_allclose(d.geom_xmat[t], d.geom_xmat[c], atol=1e-9)
+        assert hulls >= 1  # Panda link1's 12.5k-face collision mesh
         np.testing.assert_allclose(m.body_mass, full.unwrapped._model.body_mass, rtol=1e-9)
         np.testing.assert_allclose(m.body_inertia, full.unwrapped._model.body_inertia, rtol=1e-9)
     finally:
@@ -300,10 +317,14 @@ def test_wipe_pads_feel_the_table_and_robosuite_sensors_stay_fresh():
         rs.reward = spy
         action = np.zeros(6)
         action[2] = -0.3  # press down
+        after_step = []
         for _ in range(80):
             obs, _, terminated, _, _ = env.step(action)
+            after_step.append(np.linalg.norm(rs.robots[0].ee_force["right"]))
             if obs["tactile"].reshape(2, 3, 32, 32)[:, 0].any(axis=(1, 2)).all():
                 break
+        # the reward saw this step's force (not the previous step's)
+        np.testing.assert_allclose(forces_seen_by_reward, after_step, rtol=1e-9, atol=1e-9)
         assert not terminated
         assert obs["tactile"].reshape(2, 3, 32, 32)[:, 0].any(axis=(1, 2)).all()
         assert rs._has_gripper_contact

@@ -11,7 +11,13 @@ import warnings
 import numpy as np
 import pytest
 
-from vitas.il.data import DemoDataError, DemoSequenceDataset, DemoWriter, open_demos, sequence_starts
+from vitas.il.data import (
+    DemoDataError,
+    DemoSequenceDataset,
+    DemoWriter,
+    open_demos,
+    sequence_starts,
+)
 
 SCHEMA = {
     "rgb": ((8, 8, 3), np.uint8),

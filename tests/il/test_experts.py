@@ -20,7 +20,7 @@ MIN_SUCCESS = 5
 
 
 def success_count(task: str) -> int:
-    import vitas.envs as envs
+    from vitas import envs
     from vitas.il.collect import run_expert_episode
     from vitas.il.experts import EXPERT_MAX_STEPS, make_expert
 

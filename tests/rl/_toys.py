@@ -28,7 +28,7 @@ class ToyReach(gym.Env):
     (``fail_at`` = 0: never). ``fail_every`` repeats it every that many steps.
     """
 
-    metadata = {"render_modes": ["rgb_array"]}
+    metadata = {"render_modes": ["rgb_array"]}  # noqa: RUF012 - gymnasium convention
     tactile_channels = 3
 
     def __init__(self, image_size: int = 8, noise: float = 0.0, render_camera: bool = True,
@@ -129,7 +129,7 @@ def build_toy(spec: ObsSpec, **options: Any) -> ToyMethod:
     return ToyMethod(spec, **options)
 
 
-TOY_ARGS = ["--task", TOY_TASK, "--method", TOY_METHOD, "--num-envs", "4", "--num-steps", "64",
+TOY_ARGS = ["--task", TOY_TASK, "--method", TOY_METHOD, "--num-envs", "4", "--num-steps", "64", "--update-epochs", "4",
             "--minibatch-size", "64", "--hidden-sizes", "64", "64", "--no-progress"]
 
 

@@ -8,9 +8,19 @@ import pytest
 import torch
 
 from vitas.checkpoint import (
-    CheckpointError, latest_checkpoint, list_checkpoints, load_checkpoint, load_module_state,
-    load_optimizer_state, optimizer_state, prefixed, prune_checkpoints, restore_rng_state,
-    rng_state, save_checkpoint, unprefixed,
+    CheckpointError,
+    latest_checkpoint,
+    list_checkpoints,
+    load_checkpoint,
+    load_module_state,
+    load_optimizer_state,
+    optimizer_state,
+    prefixed,
+    prune_checkpoints,
+    restore_rng_state,
+    rng_state,
+    save_checkpoint,
+    unprefixed,
 )
 
 

@@ -17,10 +17,12 @@ def test_paper_preset_is_the_released_settings():
     assert (c.num_envs, c.num_steps, c.batch_size, c.minibatch_size, c.update_epochs) == (32, 128, 4096, 512, 10)
     assert (c.learning_rate, c.adam_eps, c.gamma, c.gae_lambda, c.clip_coef) == (1e-4, 1e-5, 0.99, 0.95, 0.2)
     assert (c.ent_coef, c.vf_coef, c.max_grad_norm, c.total_steps, c.frame_stack) == (0.0, 0.5, 0.5, 3_000_000, 4)
-    assert c.norm_reward and c.num_minibatches == 8
+    assert c.norm_reward and c.num_minibatches == 8 and c.norm_obs_keys == ()
+    assert c.max_train_minutes is None and c.method_kwargs == {}
 
 
 def test_default_is_cpu_preset_and_cli_overrides():
+    assert TrainConfig() == preset_config("cpu")
     c = parse_config([])
     assert c.preset == "cpu" and c.task == "insertion-easy" and c.method == "vitas"
     c = parse_config(["--preset", "paper", "--seed", "3", "--num-envs", "8",

@@ -30,14 +30,14 @@ def test_failing_env_is_reset_and_counted_others_unaffected(mode):
         envs.reset(seed=[0, 1, 2])
         errors = 0
         for t in range(5):
-            obs, rew, term, trunc, infos = envs.step(np.zeros((3, 2), np.float32))
+            obs, rew, _term, trunc, infos = envs.step(np.zeros((3, 2), np.float32))
             errors += count_env_errors(infos)
         # the 5th step of envs 0 and 2 raised: their episodes end (truncated), env 1 goes on
         assert errors == 2
         assert trunc.tolist() == [True, False, True] and rew[0] == 0.0 and rew[2] == 0.0
         assert np.isfinite(obs["tactile"]).all()
         for _ in range(3):  # rebuilt envs step normally again
-            obs, rew, term, trunc, infos = envs.step(np.zeros((3, 2), np.float32))
+            obs, rew, _term, trunc, infos = envs.step(np.zeros((3, 2), np.float32))
             assert count_env_errors(infos) == 0
     finally:
         envs.close()
@@ -70,6 +70,6 @@ def test_non_finite_loss_stops_naming_the_term_and_keeps_last_checkpoint(tmp_pat
     assert "non-finite loss term 'loss_aux'" in err and "minibatch update 40" in err
     base = latest_checkpoint(run / "checkpoints")
     assert base.name == "step_0000000512"
-    tensors, meta = load_checkpoint(base)  # intact and loadable
+    _, meta = load_checkpoint(base)  # intact and loadable
     assert meta["counters"]["update_index"] == 32
     assert [r["step"] for r in _records(run)] == [256, 512]

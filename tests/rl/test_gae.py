@@ -8,7 +8,7 @@ from vitas.rl.ppo import compute_gae
 
 
 def _gae(rewards, values, starts, next_value, next_start, gamma, lam):
-    t = lambda x: torch.tensor(x, dtype=torch.float32)  # noqa: E731
+    t = lambda x: torch.tensor(x, dtype=torch.float32)
     return compute_gae(t(rewards), t(values), t(starts), t(next_value), t(next_start), gamma, lam)
 
 

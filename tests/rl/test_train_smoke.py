@@ -8,14 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 VITAS = [sys.executable, "-m", "vitas.cli"]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 
 
 def _run(args, timeout=400):
-    return subprocess.run(VITAS + args, env=ENV, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(VITAS + args, check=False, env=ENV, capture_output=True, text=True, timeout=timeout)
 
 
 def test_train_then_eval_insertion_easy(tmp_path):

@@ -26,13 +26,21 @@ translation / 0.5 rad of axis-angle rotation per control step at 20 Hz), per arm
   lift / lift-cap / lift-can / stack / assembly: 7;  dual-arm-lift: 14 (robot0 then robot1);
   door: 6 (gripper held closed by the environment);  wipe: 6 (the wiping tool has no gripper dof).
 
+Speed on a software renderer (docs/_bench_robosuite.md): our own ``mujoco.Renderer`` (robosuite's
+camera observations are off) without anti-aliasing, shadows or reflections, coarser primitives,
+arm links drawn with their collision hulls (option ``light_robot``); sensors evaluated once per
+control step instead of in each of robosuite's 25 physics substeps.
+
 ``env.unwrapped.sim_state()`` returns the simulator state that scripted experts use (see
-``RobosuiteTactileEnv.sim_state``); ``scripted_lift_action(env)`` is the scripted lift expert.
+``RobosuiteTactileEnv.sim_state``); ``pos_action`` / ``rot_action`` turn world-frame targets into
+OSC actions; ``scripted_lift_action(env)`` is the scripted lift expert.
 robosuite itself is imported only when an environment is created.
 """
 
 from __future__ import annotations
 
+import atexit
+import functools
 import logging
 import math
 import os
@@ -84,6 +92,7 @@ class RobosuiteTask:
     camera: CameraPose
     pads: str  # "panda" (two finger pads per arm) | "wiping" (two pads under the wiping tool)
     keep_gripper_closed: bool = False  # door: the gripper dim is removed from the action
+    square_markers: bool = False  # wipe: draw the dirt markers as squares (see _square_markers)
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     description: str = ""
 
@@ -153,6 +162,7 @@ _TASK_LIST: tuple[RobosuiteTask, ...] = (
         500,
         CameraPose((0.70, 0.0, 1.45), (0.0, 0.0, 0.85), 50.0),
         "wiping",
+        square_markers=True,
         description="robosuite Wipe with its wiping tool; two pads under the wiping surface",
     ),
     RobosuiteTask(
@@ -194,8 +204,9 @@ class RobosuiteOptions:
     reward_shaping: bool = True
     """robosuite's dense shaped reward (False: its sparse reward)"""
     light_robot: bool = True
-    """draw arm links / mounts with their convex collision hulls (~10x fewer triangles, much
-    faster on a software renderer); False: robosuite's full visual meshes"""
+    """draw arm links / mounts with convex hulls of their collision meshes (~10x fewer
+    triangles, much faster on a software renderer) and Wipe's round dirt markers as squares of
+    the same area; False: robosuite's full visual meshes and markers"""
     seed: int | None = None
     """seed of robosuite's rng at construction (reset(seed=...) reseeds it)"""
 
@@ -344,10 +355,50 @@ LIGHT_SUFFIX = "_vitaslight"
 HIDDEN_VISUAL_GROUP = 3  # visual meshes replaced by their light proxies go here (not drawn)
 
 
+HULL_MAX_VERTICES = 128  # vertex cap of the drawn hulls (the physics keeps its own hulls)
+
+
+@functools.lru_cache(maxsize=128)
+def _convex_hull_mesh(
+    file: str, scale: tuple[float, float, float]
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """MuJoCo's convex hull (qhull, capped at ``HULL_MAX_VERTICES`` vertices) of a mesh file, in
+    the mesh file's coordinates: (vertices [V, 3] float, faces [F, 3] int), or None when the hull
+    is not at most half the mesh's faces. Cached per file (one tiny compile each)."""
+    import mujoco
+
+    spec = mujoco.MjSpec()
+    spec.add_mesh(name="m", file=file, scale=list(scale), maxhullvert=HULL_MAX_VERTICES)
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="m")
+    model = spec.compile()
+    adr = int(model.mesh_graphadr[0])
+    if adr < 0:
+        return None
+    graph = model.mesh_graph[adr:]
+    nvert, nface = int(graph[0]), int(graph[1])
+    if 2 * nface > int(model.mesh_facenum[0]):
+        return None
+    # layout: numvert, numface, vert_edgeadr[nv], vert_globalid[nv], edge_localid[nv + 3 nf],
+    # face_globalid[3 nf] (indices into this mesh's compiled vertices)
+    start = 2 + 2 * nvert + nvert + 3 * nface
+    faces = graph[start : start + 3 * nface].reshape(nface, 3).astype(np.int64)
+    v0, nv = int(model.mesh_vertadr[0]), int(model.mesh_vertnum[0])
+    verts = model.mesh_vert[v0 : v0 + nv].astype(np.float64)
+    # compiled vertices are in the mesh's inertial frame: v_file = R(mesh_quat) v + mesh_pos
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, model.mesh_quat[0])
+    verts = verts @ rot.reshape(3, 3).T + model.mesh_pos[0]
+    used = np.unique(faces)
+    remap = np.full(nv, -1, np.int64)
+    remap[used] = np.arange(len(used))
+    return verts[used], remap[faces]
+
+
 def _use_light_robot_visuals(spec: Any) -> None:
     """Draw the robot arm links and mounts with their collision geoms instead of their visual
-    meshes (robosuite's Panda visual meshes are ~170k triangles, its convex collision hulls ~15k;
-    on a software renderer the triangle count dominates a 64x64 frame). Each collision geom of
+    meshes (robosuite's Panda visual meshes are ~170k triangles, the convex hulls of its
+    collision meshes ~2.5k; on a software renderer the triangle count dominates a 64x64 frame).
+    Each collision geom of
     those bodies gets a visual twin (group 1, no contact, no mass; ``inertiagrouprange`` is 0 0
     so group-1 geoms never enter the inertia either); the visual meshes move to group 3.
     Gripper, fingers, pads, objects and the scene keep their visual meshes."""
@@ -365,13 +416,25 @@ def _use_light_robot_visuals(spec: Any) -> None:
             if g.group != 0 or not (g.contype or g.conaffinity):
                 continue
             dark = body.name.startswith(("fixed_mount", "mount"))
+            meshname = g.meshname
+            if g.type == mesh:  # e.g. Panda link1's collision mesh is 12.5k faces, its hull ~200
+                src = spec.mesh(g.meshname)
+                hull = _convex_hull_mesh(src.file, tuple(float(x) for x in src.scale))
+                if hull is not None:
+                    meshname = f"{g.meshname}{LIGHT_SUFFIX}"
+                    if spec.mesh(meshname) is None:
+                        spec.add_mesh(
+                            name=meshname,
+                            uservert=hull[0].ravel().tolist(),
+                            userface=hull[1].ravel().tolist(),
+                        )
             twin = body.add_geom(
                 name=f"{g.name}{LIGHT_SUFFIX}",
                 type=g.type,
                 size=g.size,
                 pos=g.pos,
                 quat=g.quat,
-                meshname=g.meshname,
+                meshname=meshname,
                 fromto=g.fromto,
                 group=1,
                 contype=0,
@@ -382,6 +445,25 @@ def _use_light_robot_visuals(spec: Any) -> None:
             twin.alt = g.alt
             if g.frame is not None:
                 twin.frame = g.frame
+
+
+_MARKER_GEOM = re.compile(r"^contact\d+_g0_vis$")  # robosuite WipeArena's dirt markers
+
+
+def _square_markers(spec: Any) -> None:
+    """Draw Wipe's dirt markers (visual-only cylinders, r 2 cm, 2 mm thick) as square tiles of the
+    same area and thickness: on a software renderer each cylinder costs ~0.1 ms a frame (side and
+    two caps), 100 markers ~10 ms; a box is one cheap primitive. Physics and robosuite's wiping
+    logic (marker body positions, rgba alpha when wiped) are untouched; at 64x64 a marker is
+    ~2 pixels wide either way."""
+    import mujoco
+
+    for body in spec.bodies:
+        for g in body.geoms:
+            if _MARKER_GEOM.match(g.name) and g.type == mujoco.mjtGeom.mjGEOM_CYLINDER:
+                half = float(g.size[0]) * math.sqrt(math.pi) / 2
+                g.type = mujoco.mjtGeom.mjGEOM_BOX
+                g.size = [half, half, float(g.size[1])]
 
 
 def _initialize_sim_with_pads(self: Any, xml_string: str | None = None) -> None:
@@ -403,6 +485,8 @@ def _initialize_sim_with_pads(self: Any, xml_string: str | None = None) -> None:
         spec.add_exclude(bodyname1=body1, bodyname2=body2)
     if self._vitas_light_robot:
         _use_light_robot_visuals(spec)
+        if self._vitas_square_markers:
+            _square_markers(spec)
     for name, pose in self._vitas_cameras:
         spec.worldbody.add_camera(
             name=name,
@@ -579,6 +663,7 @@ class RobosuiteTactileEnv(gym.Env):
         rs._vitas_pads = tuple(self._pads)
         rs._vitas_cameras = ((FRONT_CAMERA, task.camera),)
         rs._vitas_light_robot = options.light_robot
+        rs._vitas_square_markers = task.square_markers
         rs._vitas_excludes = tuple(
             (f"gripper{i}_right_finger_joint1_tip", f"gripper{i}_right_finger_joint2_tip")
             for i in range(len(task.robots))
@@ -683,6 +768,7 @@ class RobosuiteTactileEnv(gym.Env):
 
     def close(self) -> None:
         if self._renderer is not None:
+            atexit.unregister(self._close_renderer)
             self._renderer.close()
             self._renderer = None
         if getattr(self, "rs", None) is not None:
@@ -724,6 +810,11 @@ class RobosuiteTactileEnv(gym.Env):
             self._model.vis.quality.numstacks = PRIMITIVE_STACKS
             s = self.options.image_size
             self._renderer = mujoco.Renderer(self._model, s, s)
+            # an env never closed would leave its EGL context to the interpreter's teardown,
+            # which raises; atexit runs last-in first-out, so this runs before MuJoCo's own
+            # EGL shutdown (registered when the renderer above created its context)
+            self._close_renderer = self._renderer.close
+            atexit.register(self._close_renderer)
             flags = self._renderer.scene.flags
             flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
             flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False

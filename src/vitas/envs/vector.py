@@ -15,7 +15,8 @@ an exception), and the others go on. ``count_env_errors(infos)`` sums the errors
 from __future__ import annotations
 
 import traceback
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -50,7 +51,7 @@ class FaultTolerantEnv(gym.Wrapper):
     def _rebuild(self) -> None:
         try:
             self.env.close()
-        except Exception:  # a broken simulator may fail to close; it is replaced anyway
+        except Exception:  # noqa: BLE001, S110 - a broken simulator may fail to close; it is replaced anyway
             pass
         self.env = self._env_fn()
 
@@ -109,7 +110,7 @@ def make_vector_env(env_fns: list[EnvFn], mode: str = "sync") -> gym.vector.Vect
     if not env_fns:
         raise ValueError("make_vector_env needs at least one environment factory")
     wrapped = [_Wrapped(fn) for fn in env_fns]
-    kw = dict(autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    kw = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
     if mode == "sync":
         return gym.vector.SyncVectorEnv(wrapped, **kw)
     return gym.vector.AsyncVectorEnv(wrapped, **kw)

@@ -115,8 +115,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 
 
 def collect(args: argparse.Namespace) -> dict[str, Any]:
-    import vitas.envs as envs
     from tqdm import tqdm
+
+    from vitas import envs
 
     max_steps = args.max_steps or EXPERT_MAX_STEPS[args.task]
     env_options = {"image_size": args.image_size, "max_episode_steps": max_steps}

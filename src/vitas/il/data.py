@@ -24,9 +24,10 @@ length 0, non-finite values raise ``DemoDataError`` (a ValueError) naming the ke
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 import torch
@@ -192,7 +193,7 @@ class DemoBuffer:
 
     @property
     def n_episodes(self) -> int:
-        return int(len(self.episode_ends))
+        return len(self.episode_ends)
 
     @property
     def n_steps(self) -> int:
@@ -334,7 +335,7 @@ class DemoSequenceDataset(torch.utils.data.Dataset):
             if k not in buffer.keys:
                 raise DemoDataError(f"{buffer.path}: key {k!r} needed by the policy is missing (has {buffer.keys})")
         self.horizon, self.n_obs_steps = horizon, n_obs_steps
-        eps = list(range(buffer.n_episodes)) if episodes is None else sorted(set(int(e) for e in episodes))
+        eps = list(range(buffer.n_episodes)) if episodes is None else sorted({int(e) for e in episodes})
         if not eps:
             raise ValueError("episodes selects no episode")
         ends, lens = buffer.episode_ends, buffer.episode_lengths

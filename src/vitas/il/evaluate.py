@@ -75,9 +75,9 @@ def evaluate(
     max_steps: int | None = None, task: str | None = None, **predict_kw: Any,
 ) -> dict[str, Any]:
     """Success rate of the policy in ``checkpoint`` over ``episodes`` episodes."""
-    import vitas.envs as envs
     from tqdm import tqdm
 
+    from vitas import envs
     from vitas.il.collect import EXTRA_CAMERAS, CameraRig
 
     meta = read_checkpoint_meta(checkpoint, kind=POLICY_KIND)["meta"]

@@ -458,7 +458,7 @@ class DiffusionPolicy(nn.Module):
         return {"config": asdict(self.config), "shapes": asdict(self.shapes)}
 
     @classmethod
-    def from_config_dict(cls, d: dict[str, Any]) -> "DiffusionPolicy":
+    def from_config_dict(cls, d: dict[str, Any]) -> DiffusionPolicy:
         cfg = dict(d["config"])
         cfg["down_dims"] = tuple(cfg["down_dims"])
         shp = dict(d["shapes"])

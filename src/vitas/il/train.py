@@ -32,15 +32,31 @@ import numpy as np
 import torch
 
 from vitas.checkpoint import (
-    CheckpointError, checkpoint_name, latest_checkpoint, load_checkpoint, load_module_state,
-    load_optimizer_state, optimizer_state, prefixed, prune_checkpoints, restore_rng_state,
-    rng_state, save_checkpoint, unprefixed,
+    CheckpointError,
+    checkpoint_name,
+    latest_checkpoint,
+    load_checkpoint,
+    load_module_state,
+    load_optimizer_state,
+    optimizer_state,
+    prefixed,
+    prune_checkpoints,
+    restore_rng_state,
+    rng_state,
+    save_checkpoint,
+    unprefixed,
 )
 from vitas.device import pick_device
 from vitas.il.data import DemoSequenceDataset, open_demos
 from vitas.il.policy import (
-    ENCODERS, POLICY_KIND, DiffusionPolicy, DiffusionPolicyConfig, PolicyShapes, ema_tensors,
-    load_ema_tensors, make_ema,
+    ENCODERS,
+    POLICY_KIND,
+    DiffusionPolicy,
+    DiffusionPolicyConfig,
+    PolicyShapes,
+    ema_tensors,
+    load_ema_tensors,
+    make_ema,
 )
 from vitas.runs import RunFolder, default_run_dir, log_scalars, plot_curve
 
@@ -318,10 +334,10 @@ def run_training(cfg: TrainILConfig | None, resume: Path | None = None) -> dict[
             cfg_d["policy"]["down_dims"] = tuple(cfg_d["policy"]["down_dims"])
         cfg = TrainILConfig(**{k: v for k, v in cfg_d.items() if k in TrainILConfig.__dataclass_fields__})
         trainer = ILTrainer(cfg, pick_device(cfg.device))
-        base = latest_checkpoint(run.checkpoints_dir, kind=POLICY_KIND)
-        if base is None:
+        newest = latest_checkpoint(run.checkpoints_dir, kind=POLICY_KIND)
+        if newest is None:
             raise CheckpointError(f"no valid checkpoint in {run.checkpoints_dir} to resume from")
-        trainer.load(base)
+        trainer.load(newest)
         run.metrics.truncate_after(trainer.update)
     else:
         assert cfg is not None

@@ -46,7 +46,10 @@ def parse_kv(items: tuple[str, ...] | list[str], what: str) -> dict[str, Any]:
 
 @dataclass
 class TrainConfig:
-    """Train a policy with PPO on a tactile task (ViTaS representation by default)."""
+    """Train a policy with PPO on a tactile task (ViTaS representation by default).
+
+    The field defaults are the ``cpu`` preset (``TrainConfig() == preset_config("cpu")``).
+    """
 
     # --- what to train ---------------------------------------------------------------------
     task: str = "insertion-easy"
@@ -55,7 +58,7 @@ class TrainConfig:
     """representation method (``vitas methods`` lists them)"""
     seed: int = 1
     """random seed (torch, numpy, python, environments)"""
-    total_steps: int = 300_000
+    total_steps: int = 150_000
     """total environment steps (summed over the vectorised environments)"""
     run_dir: str | None = None
     """run folder; default: <runs-root>/<task>__<method>__s<seed>__<UTC time>"""
@@ -79,7 +82,7 @@ class TrainConfig:
     # --- PPO -------------------------------------------------------------------------------
     minibatch_size: int = 256
     """samples per minibatch (one encoder forward + one optimizer step each)"""
-    update_epochs: int = 4
+    update_epochs: int = 2
     """passes over each rollout"""
     learning_rate: float = 3e-4
     """Adam learning rate (encoders, auxiliary heads and actor-critic share one optimizer)"""
@@ -100,14 +103,20 @@ class TrainConfig:
     vf_coef: float = 0.5
     """value loss coefficient"""
     max_grad_norm: float = 0.5
-    """global gradient-norm clip"""
+    """gradient-norm clip"""
+    grad_clip: Literal["per_module", "global"] = "per_module"
+    """'per_module': clip the method's and the actor-critic's gradients separately (auxiliary
+    gradients cannot shrink the policy step); 'global': one norm over all parameters"""
     norm_adv: bool = True
     """normalise advantages per minibatch"""
     norm_reward: bool = True
     """divide rewards by a running std of the discounted return (as gymnasium NormalizeReward)"""
+    norm_obs_keys: tuple[str, ...] = ("proprio",)
+    """observation keys normalised by running mean/std before the method: () or (proprio,)
+    (the released code normalises none)"""
     target_kl: float | None = None
     """stop the epochs of an update early when the approximate KL exceeds this (None: never)"""
-    log_std_init: float = 0.0
+    log_std_init: float = -0.5
     """initial log standard deviation of the Gaussian policy (state-independent)"""
     hidden_sizes: tuple[int, ...] = (256, 256)
     """hidden layer sizes of the actor and critic MLPs (Tanh) on the method's features"""
@@ -119,9 +128,12 @@ class TrainConfig:
     # --- runtime ---------------------------------------------------------------------------
     device: str = "auto"
     """torch device: auto (CUDA, else MPS, else CPU), cpu, cuda, cuda:N, mps"""
-    torch_threads: int = 0
+    torch_threads: int = 1
     """torch intra-op threads (0: torch's default)"""
-    checkpoint_every: int = 25_000
+    max_train_minutes: float | None = 13.5
+    """stop training after this many minutes of this session (then the final checkpoint and
+    evaluation run as usual); None: train to total_steps"""
+    checkpoint_every: int = 20_000
     """save a checkpoint every this many environment steps (and always at the end)"""
     keep_checkpoints: int = 3
     """how many of the newest periodic checkpoints to keep (step 0 and final are kept too)"""
@@ -159,6 +171,7 @@ class TrainConfig:
         need(self.ent_coef >= 0, "ent_coef", ">= 0")
         need(self.vf_coef >= 0, "vf_coef", ">= 0")
         need(self.max_grad_norm > 0, "max_grad_norm", "> 0")
+        need(self.grad_clip in ("per_module", "global"), "grad_clip", "per_module | global")
         need(self.target_kl is None or self.target_kl > 0, "target_kl", "None or > 0")
         need(math.isfinite(self.log_std_init), "log_std_init", "a finite float")
         need(
@@ -166,9 +179,16 @@ class TrainConfig:
             "hidden_sizes", "one or more positive integers",
         )
         need(self.torch_threads >= 0, "torch_threads", "an integer >= 0")
+        need(self.max_train_minutes is None or self.max_train_minutes > 0, "max_train_minutes",
+             "None or > 0")
         need(self.checkpoint_every >= 1, "checkpoint_every", "an integer >= 1")
         need(self.keep_checkpoints >= 1, "keep_checkpoints", "an integer >= 1")
         need(self.eval_episodes >= 0, "eval_episodes", "an integer >= 0")
+        self.norm_obs_keys = tuple(self.norm_obs_keys)
+        bad = [k for k in self.norm_obs_keys if k != "proprio"]
+        if bad:
+            raise ValueError(f"norm_obs_keys={self.norm_obs_keys!r}: {bad} cannot be normalised; "
+                             "allowed: proprio (images and touch go to the method as they are)")
         self.env_options = tuple(self.env_options)
         self.method_options = tuple(self.method_options)
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
@@ -207,16 +227,17 @@ class TrainConfig:
         d["env_options"] = list(self.env_options)
         d["method_options"] = list(self.method_options)
         d["hidden_sizes"] = list(self.hidden_sizes)
+        d["norm_obs_keys"] = list(self.norm_obs_keys)
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
             raise ValueError(f"unknown config field(s) {unknown}; valid: {sorted(names)}")
         d = dict(d)
-        for k in ("env_options", "method_options", "hidden_sizes"):
+        for k in ("env_options", "method_options", "hidden_sizes", "norm_obs_keys"):
             if k in d:
                 d[k] = tuple(d[k])
         return cls(**d)
@@ -228,15 +249,16 @@ _PAPER = dict(
     adam_eps=1e-5, gamma=0.99, gae_lambda=0.95, clip_coef=0.2, ent_coef=0.0, vf_coef=0.5,
     max_grad_norm=0.5, total_steps=3_000_000, frame_stack=4, norm_reward=True, clip_vloss=True,
     anneal_lr=False, vector="async", checkpoint_every=100_000, hidden_sizes=(256, 256),
+    log_std_init=0.0, norm_obs_keys=(), torch_threads=0, max_train_minutes=None,
 )
 
 # The `cpu` preset: tuned for a 2-core CPU (see docs/training.md for the measured curve).
 _CPU = dict(
-    num_envs=8, num_steps=128, minibatch_size=256, update_epochs=4, learning_rate=3e-4,
+    num_envs=8, num_steps=128, minibatch_size=256, update_epochs=2, learning_rate=3e-4,
     adam_eps=1e-5, gamma=0.99, gae_lambda=0.95, clip_coef=0.2, ent_coef=0.0, vf_coef=0.5,
-    max_grad_norm=0.5, total_steps=300_000, frame_stack=4, norm_reward=True, clip_vloss=True,
-    anneal_lr=False, vector="sync", checkpoint_every=25_000, hidden_sizes=(256, 256),
-    torch_threads=1,
+    max_grad_norm=0.5, total_steps=150_000, frame_stack=4, norm_reward=True, clip_vloss=True,
+    anneal_lr=False, vector="sync", checkpoint_every=20_000, hidden_sizes=(256, 256),
+    torch_threads=1, log_std_init=-0.5, norm_obs_keys=("proprio",), max_train_minutes=13.5,
 )
 
 PRESETS: dict[str, dict[str, Any]] = {"paper": _PAPER, "cpu": _CPU}
@@ -247,7 +269,8 @@ PRESETS: dict[str, dict[str, Any]] = {"paper": _PAPER, "cpu": _CPU}
 _SMALL = {"encoder_size": "small", "cvae_size": "small"}
 PRESET_METHOD_OPTIONS: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {},
-    "cpu": {"vitas*": _SMALL, "cnn": {"encoder_size": "small"}},
+    "cpu": {"vitas*": _SMALL, "cnn": {"encoder_size": "small"},
+            **{b: {"size": "small"} for b in ("m3l", "vtt", "poe", "concat", "mvitac", "convitac")}},
 }
 
 

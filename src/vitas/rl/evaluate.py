@@ -21,7 +21,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from vitas.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint, load_module_state, unprefixed
+from vitas.checkpoint import (
+    CheckpointError,
+    latest_checkpoint,
+    load_checkpoint,
+    load_module_state,
+    unprefixed,
+)
 from vitas.device import pick_device
 from vitas.envs.vector import make_vector_env, task_env_fns
 from vitas.methods.base import Method
@@ -55,16 +61,27 @@ def load_agent(base: Path, device: torch.device) -> tuple[Method, ActorCritic, T
     cfg = TrainConfig.from_dict(meta["config"])
     spec = ObsSpec(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["spec"].items()})
     method, policy = build_agent(meta["method"], meta["method_kwargs"], spec, meta["action_dim"], cfg, device)
+    meta["_obs_normalizer"] = _obs_normalizer(cfg, spec, meta)
     load_module_state(method, unprefixed("method", tensors), f"method {meta['method']!r}")
     load_module_state(policy, unprefixed("policy", tensors), "actor-critic")
     return method, policy, cfg, meta
+
+
+def _obs_normalizer(cfg: TrainConfig, spec: ObsSpec, meta: dict):
+    from vitas.rl.ppo import ObsNormalizer
+
+    dims = {"proprio": spec.proprio[-1]} if spec.proprio else {}
+    norm = ObsNormalizer(cfg.norm_obs_keys, dims)
+    if "obs_normalizer" in meta:
+        norm.load_state_dict(meta["obs_normalizer"])
+    return norm
 
 
 @torch.no_grad()
 def evaluate_policy(
     method: Method, policy: ActorCritic, cfg: TrainConfig, episodes: int, seed: int,
     device: torch.device, num_envs: int | None = None, deterministic: bool = True,
-    video: str | Path | None = None, vector: str = "sync",
+    video: str | Path | None = None, vector: str = "sync", obs_norm: Any = None,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``cfg.task``; returns the statistics (see module doc)."""
     from vitas.rl.train import obs_to_torch, wilson_interval
@@ -91,7 +108,7 @@ def evaluate_policy(
         while (done_count < quota).any():
             if video is not None and done_count[0] < quota[0] and "rgb" in obs:
                 frames.append(obs["rgb"][0, -1])
-            feats = method.encode(obs_to_torch(obs, device))
+            feats = method.encode(obs_to_torch(obs if obs_norm is None else obs_norm(obs), device))
             action = policy.dist(feats).mean if deterministic else policy.dist(feats).sample()
             obs, reward, term, trunc, infos = envs.step(clip_action(action.cpu().numpy()))
             ep_ret += reward
@@ -134,7 +151,7 @@ def write_video(path: str | Path, frames: list[np.ndarray], fps: int = 20) -> Pa
     else:
         try:
             imageio.mimsave(path, frames, fps=fps)
-        except Exception as e:  # noqa: BLE001 - no video backend for this suffix
+        except Exception as e:
             raise ValueError(f"cannot write video {str(path)!r} ({e}); use a .gif file name") from e
     return path
 
@@ -147,7 +164,8 @@ def evaluate_checkpoint(
     base = resolve_checkpoint(path)
     dev = pick_device(device)
     method, policy, cfg, meta = load_agent(base, dev)
-    res = evaluate_policy(method, policy, cfg, episodes, seed, dev, num_envs, deterministic, video)
+    res = evaluate_policy(method, policy, cfg, episodes, seed, dev, num_envs, deterministic, video,
+                          obs_norm=meta.pop("_obs_normalizer"))
     res["checkpoint"] = str(base) + ".json"
     res["step"] = int(meta["counters"]["global_step"])
     return res

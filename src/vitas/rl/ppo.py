@@ -14,6 +14,8 @@ Choices (documented, as in cleanrl's ``ppo_continuous_action.py``):
   unclipped; the environment receives it clipped to [-1, 1] (``clip_action``).
 - Value loss clipped around the rollout's values (``clip_vloss=True``, PPO2 style) or plain MSE,
   both with the 0.5 factor: L_value = 0.5 * max((V - R)^2, (V_clip - R)^2).
+- Gradient-norm clipping per module by default (the method's encoders / auxiliary heads and the
+  actor-critic heads clipped separately to max_grad_norm), or one global norm (grad_clip).
 - Advantages normalised per minibatch; rewards scaled by a running std of the discounted return
   (``RewardNormalizer``, as gymnasium's NormalizeReward); global gradient-norm clipping.
 - Truncated episodes bootstrap: the trainer adds gamma * V(final_obs) to the last reward
@@ -23,8 +25,9 @@ Choices (documented, as in cleanrl's ``ppo_continuous_action.py``):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -158,6 +161,50 @@ class RewardNormalizer:
         self.mean, self.var, self.count = float(s["mean"]), float(s["var"]), float(s["count"])
 
 
+class ObsNormalizer:
+    """Running mean/std normalisation of chosen float observation keys (e.g. "proprio").
+
+    Statistics are per feature (the last axis; frames share them), updated from every rollout
+    step's observations; normalised values are clipped to +-clip (as SB3's VecNormalize).
+    Images and touch are left to the method. The state is plain lists (JSON in checkpoints),
+    and evaluation uses the saved statistics without updating them.
+    """
+
+    def __init__(self, keys: tuple[str, ...], dims: dict[str, int], clip: float = 10.0,
+                 eps: float = 1e-8) -> None:
+        self.keys = tuple(k for k in keys if k in dims)
+        self.clip, self.eps = clip, eps
+        self.stats = {k: [np.zeros(dims[k]), np.ones(dims[k]), 1e-4] for k in self.keys}
+
+    def update(self, obs: dict[str, np.ndarray]) -> None:
+        for k in self.keys:
+            x = np.asarray(obs[k], np.float64).reshape(-1, obs[k].shape[-1])
+            mean, var, count = self.stats[k]
+            b_mean, b_var, b_n = x.mean(0), x.var(0), x.shape[0]
+            delta, tot = b_mean - mean, count + b_n
+            m2 = var * count + b_var * b_n + delta**2 * count * b_n / tot
+            self.stats[k] = [mean + delta * b_n / tot, m2 / tot, tot]
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """A copy of ``obs`` with the chosen keys normalised (float32)."""
+        out = dict(obs)
+        for k in self.keys:
+            mean, var, _ = self.stats[k]
+            z = (np.asarray(obs[k], np.float64) - mean) / np.sqrt(var + self.eps)
+            out[k] = np.clip(z, -self.clip, self.clip).astype(np.float32)
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"keys": list(self.keys), "clip": self.clip,
+                "stats": {k: [m.tolist(), v.tolist(), c] for k, (m, v, c) in self.stats.items()}}
+
+    def load_state_dict(self, s: dict[str, Any]) -> None:
+        if list(s["keys"]) != list(self.keys):
+            raise ValueError(f"observation normaliser keys {s['keys']} differ from {list(self.keys)}")
+        self.clip = float(s["clip"])
+        self.stats = {k: [np.asarray(m), np.asarray(v), float(c)] for k, (m, v, c) in s["stats"].items()}
+
+
 # ---------------------------------------------------------------------------------------------
 # the update
 # ---------------------------------------------------------------------------------------------
@@ -185,6 +232,7 @@ class PPOHyper:
     norm_adv: bool = True
     max_grad_norm: float = 0.5
     target_kl: float | None = None
+    grad_clip: str = "per_module"  # "per_module" | "global" (see ppo_update)
 
 
 @dataclass
@@ -229,7 +277,16 @@ def ppo_update(
     """
     method.train()
     policy.train()
-    params = [p for g in optimizer.param_groups for p in g["params"]]
+    if hp.grad_clip not in ("per_module", "global"):
+        raise ValueError(f"grad_clip={hp.grad_clip!r} is invalid; allowed: per_module | global")
+    # Gradient-norm clipping. "global": one norm over every parameter. "per_module" (default):
+    # the method's parameters and the actor-critic heads are clipped separately, so large
+    # auxiliary-loss gradients in the encoders (e.g. L_CON with lambda = 1) cannot shrink the
+    # policy head's PPO step; the released code reaches the same effect with separate optimizers.
+    groups = (
+        [list(method.parameters()) + list(policy.parameters())]
+        if hp.grad_clip == "global" else [list(method.parameters()), list(policy.parameters())]
+    )
     n, mb = rollout.size, hp.minibatch_size
     sums: dict[str, float] = {}
     count = 0
@@ -286,14 +343,16 @@ def ppo_update(
 
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            grad_norm = nn.utils.clip_grad_norm_(params, hp.max_grad_norm)
+            norms = [nn.utils.clip_grad_norm_(g, hp.max_grad_norm) for g in groups if g]
+            grad_norm = torch.stack(norms).pow(2).sum().sqrt()  # norm over all, before clipping
             _check_finite("grad_norm", grad_norm, update_index)
             optimizer.step()
 
             logged = {**{k: float(v.detach()) for k, v in terms.items()},
                       **{k: float(v.detach()) for k, v in out.metrics.items()},
                       "total_loss": float(loss.detach()), "approx_kl": float(approx_kl),
-                      "old_approx_kl": float(old_approx_kl), "grad_norm": float(grad_norm)}
+                      "old_approx_kl": float(old_approx_kl), "grad_norm": float(grad_norm),
+                      "grad_norm_heads": float(norms[-1]), "log_std": float(policy.actor_logstd.detach().mean())}
             for k, v in logged.items():
                 sums[k] = sums.get(k, 0.0) + v
             count += 1

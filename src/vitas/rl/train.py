@@ -36,9 +36,20 @@ import numpy as np
 import torch
 
 from vitas.checkpoint import (
-    CheckpointError, atomic_write_text, checkpoint_name, latest_checkpoint, load_checkpoint, load_module_state,
-    load_optimizer_state, optimizer_state, prefixed, prune_checkpoints, restore_rng_state,
-    rng_state, save_checkpoint, unprefixed,
+    CheckpointError,
+    atomic_write_text,
+    checkpoint_name,
+    latest_checkpoint,
+    load_checkpoint,
+    load_module_state,
+    load_optimizer_state,
+    optimizer_state,
+    prefixed,
+    prune_checkpoints,
+    restore_rng_state,
+    rng_state,
+    save_checkpoint,
+    unprefixed,
 )
 from vitas.device import pick_device
 from vitas.envs.vector import count_env_errors, make_vector_env, task_env_fns
@@ -46,7 +57,14 @@ from vitas.methods import build_method
 from vitas.methods.base import Method
 from vitas.rl.config import PRESET_NAMES, TrainConfig, preset_config
 from vitas.rl.ppo import (
-    ActorCritic, NonFiniteLossError, PPOHyper, RewardNormalizer, Rollout, clip_action, compute_gae,
+    ActorCritic,
+    NonFiniteLossError,
+    ObsNormalizer,
+    PPOHyper,
+    RewardNormalizer,
+    Rollout,
+    clip_action,
+    compute_gae,
     ppo_update,
 )
 from vitas.runs import RunFolder, default_run_dir, log_scalars, plot_curve
@@ -133,6 +151,12 @@ def build_agent(
     return method, policy.to(device)
 
 
+def make_obs_normalizer(cfg: TrainConfig, space: Any) -> ObsNormalizer:
+    """The run's observation normaliser (``cfg.norm_obs_keys`` present in ``space``)."""
+    dims = {k: int(sp.shape[-1]) for k, sp in space.spaces.items()}
+    return ObsNormalizer(cfg.norm_obs_keys, dims)
+
+
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     """95% Wilson score interval of a binomial proportion."""
     if n == 0:
@@ -171,11 +195,12 @@ class Trainer:
         self.optimizer = torch.optim.Adam(params, lr=cfg.learning_rate, eps=cfg.adam_eps)
         self.perm_gen = torch.Generator().manual_seed(cfg.seed)
         self.reward_norm = RewardNormalizer(cfg.num_envs, cfg.gamma)
+        self.obs_norm = make_obs_normalizer(cfg, self.envs.single_observation_space)
         self.hp = PPOHyper(
             update_epochs=cfg.update_epochs, minibatch_size=cfg.minibatch_size,
             clip_coef=cfg.clip_coef, vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef,
             clip_vloss=cfg.clip_vloss, norm_adv=cfg.norm_adv, max_grad_norm=cfg.max_grad_norm,
-            target_kl=cfg.target_kl,
+            target_kl=cfg.target_kl, grad_clip=cfg.grad_clip,
         )
         n = cfg.num_envs
         self.global_step = 0
@@ -225,6 +250,7 @@ class Trainer:
                          "episodes": self.episodes, "episode_id": self.episode_id.tolist()},
             "recent_episodes": list(self.recent),
             "reward_normalizer": self.reward_norm.state_dict(),
+            "obs_normalizer": self.obs_norm.state_dict(),
             "optimizer": opt_js,
             "rng": rng_js,
         }
@@ -253,6 +279,7 @@ class Trainer:
         restore_rng_state(tensors, meta["rng"])
         self.perm_gen.set_state(tensors["rng/perm_generator"])
         self.reward_norm.load_state_dict(meta["reward_normalizer"])
+        self.obs_norm.load_state_dict(meta["obs_normalizer"])
         c = meta["counters"]
         self.global_step, self.iteration = int(c["global_step"]), int(c["iteration"])
         self.update_index, self.env_errors = int(c["update_index"]), int(c["env_errors"])
@@ -266,7 +293,8 @@ class Trainer:
         cfg = self.cfg
         from tqdm import tqdm
 
-        writer = run.tensorboard(purge_step=self.global_step + 1 if self.global_step else None)
+        # events after the checkpoint's step (from a killed process) are purged on resume
+        writer = run.tensorboard(purge_step=self.global_step + 1)
         metrics = run.metrics
         last_ckpt = checkpoint_name(ckpt_dir, self.global_step)
         if self.global_step == 0:
@@ -275,6 +303,8 @@ class Trainer:
 
         N = cfg.num_envs
         obs, _ = self.envs.reset(seed=[self._env_seed_base + i for i in range(N)])
+        self.obs_norm.update(obs)
+        obs = self.obs_norm(obs)
         next_start = np.ones(N, bool)
         tstep = np.zeros(N, np.int64)
         ep_ret = np.zeros(N, np.float64)
@@ -283,7 +313,13 @@ class Trainer:
         bar = tqdm(total=cfg.total_steps, initial=self.global_step, unit="step",
                    disable=not cfg.progress, dynamic_ncols=True, smoothing=0.1)
         try:
+            deadline = (t_session + 60 * cfg.max_train_minutes) if cfg.max_train_minutes else None
+            last_iter_s = 0.0  # stop when the next iteration would end past the deadline
             while self.global_step < cfg.total_steps:
+                if deadline is not None and time.time() + last_iter_s >= deadline:
+                    print(f"\nmax_train_minutes={cfg.max_train_minutes} reached at step "
+                          f"{self.global_step} of {cfg.total_steps}", file=sys.stderr)
+                    break
                 if cfg.anneal_lr:
                     frac = 1.0 - self.iteration / cfg.num_updates
                     for g in self.optimizer.param_groups:
@@ -303,6 +339,8 @@ class Trainer:
                         action, logp, value = self.policy.act(feats)
                     self.buf_act[t], self.buf_logp[t], self.buf_val[t] = action.cpu(), logp.cpu(), value.cpu()
                     obs, reward, term, trunc, infos = self.envs.step(clip_action(action.cpu().numpy()))
+                    self.obs_norm.update(obs)
+                    obs = self.obs_norm(obs)
                     self.global_step += N
                     steps_session += N
                     reward = np.asarray(reward, np.float64)
@@ -321,7 +359,7 @@ class Trainer:
                     # bootstrap time-limit truncations from V(final_obs) (not env errors)
                     boot = np.flatnonzero(trunc & ~term & ~err_env)
                     if len(boot):
-                        fin = _stack_final_obs(infos, boot)
+                        fin = self.obs_norm(_stack_final_obs(infos, boot))
                         with torch.no_grad():
                             fv = self.policy.value(self.method.encode(obs_to_torch(fin, self.device)))
                         r = r.copy()
@@ -340,7 +378,7 @@ class Trainer:
                 )
                 t1 = time.time()
                 # ---------------- update ---------------------------------------------------
-                flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731  [T, N, ...] -> [T*N, ...]
+                flat = lambda x: x.reshape(-1, *x.shape[2:])
                 rollout = Rollout(
                     obs={k: flat(v) for k, v in self.buf_obs.items()}, actions=flat(self.buf_act),
                     logprobs=flat(self.buf_logp), values=flat(self.buf_val), advantages=flat(adv),
@@ -353,12 +391,17 @@ class Trainer:
                 )
                 self.iteration += 1
                 t2 = time.time()
+                last_iter_s = t2 - t0
                 record = self._record(stats, steps_session / max(time.time() - t_session, 1e-9),
                                       t1 - t0, t2 - t1)
                 metrics.append(record)
                 log_scalars(writer, record, self.global_step)
-                bar.set_postfix(sps=f"{record['sps']:.0f}", success=_fmt(record["charts/success_rate"]),
-                                ret=_fmt(record["charts/episodic_return"], 1))
+                post = {"sps": f"{record['sps']:.0f}", "success": _fmt(record["charts/success_rate"]),
+                        "ret": _fmt(record["charts/episodic_return"], 1)}
+                if deadline is not None:  # the bar's ETA is for total_steps; this is the time cap
+                    left = max(0.0, deadline - time.time())
+                    post["stop_in"] = f"{int(left // 60)}:{int(left % 60):02d}"
+                bar.set_postfix(post)
                 if self.global_step >= next_ckpt and self.global_step < cfg.total_steps:
                     last_ckpt = self.save(ckpt_dir)
                     next_ckpt = (self.global_step // cfg.checkpoint_every + 1) * cfg.checkpoint_every

@@ -1,0 +1,288 @@
+"""PPO training benchmarks on the default task (insertion-easy), figures for docs/_bench_train.md.
+
+  python benchmarks/bench_train.py                       # everything, ~5-10 min on 2 loaded cores
+  python benchmarks/bench_train.py --only update,flops   # a subset
+  python benchmarks/bench_train.py --markdown docs/_bench_train.md
+
+Sections (each prints a table row; --markdown writes them all with the command line):
+  raw      vectorised env steps/s with random actions (sync, cpu preset's num_envs)
+  train    ViTaS training env steps/s INCLUDING updates: cpu preset (2 iterations), and the paper
+           preset's update (8 minibatches of 512 over a 4096-sample rollout, i.e. 1 of its 10
+           epochs, timed and extrapolated to 10 epochs); ratio to raw
+  flops    one minibatch update (method + actor-critic, forward + backward + Adam) counted by
+           torch.utils.flop_counter.FlopCounterMode, achieved FLOP/s vs a plain conv stack of
+           similar FLOPs timed the same way
+  update   ViTaS minibatch update vs a plain PPO update with the same encoders ('cnn' method:
+           no contrastive term, no CVAE); target <= 1.5x
+  sb3      Stable-Baselines3 PPO (MultiInputPolicy / CombinedExtractor: NatureCNN on the stacked
+           image, flattened touch + proprio) on the same envs; our training steps/s vs its
+  memory   peak resident memory (ru_maxrss) of a `vitas train` subprocess with the defaults
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.flop_counter import FlopCounterMode
+
+from vitas.envs.vector import make_vector_env, task_env_fns
+from vitas.rl.config import preset_config
+from vitas.rl.ppo import PPOHyper, Rollout, ppo_update
+from vitas.rl.train import Trainer, build_agent, env_spec
+from vitas.runs import RunFolder
+
+TASK = "insertion-easy"
+ROWS: list[tuple[str, str, str]] = []  # (section, measurement, value)
+
+
+def row(section: str, what: str, value: str) -> None:
+    ROWS.append((section, what, value))
+    print(f"[{section}] {what}: {value}", flush=True)
+
+
+def bench_raw(num_envs: int, steps: int) -> float:
+    envs = make_vector_env(task_env_fns(TASK, num_envs, 0, 4, {}), "sync")
+    try:
+        envs.reset(seed=list(range(num_envs)))
+        act = envs.single_action_space
+        for _ in range(5):
+            envs.step(np.random.uniform(-1, 1, (num_envs, *act.shape)).astype(np.float32))
+        t = time.perf_counter()
+        n = 0
+        while n < steps:
+            envs.step(np.random.uniform(-1, 1, (num_envs, *act.shape)).astype(np.float32))
+            n += num_envs
+        sps = n / (time.perf_counter() - t)
+    finally:
+        envs.close()
+    row("raw", f"random actions, {num_envs} sync envs", f"{sps:.0f} steps/s")
+    return sps
+
+
+def bench_train_cpu(iterations: int) -> float:
+    cfg = preset_config("cpu", progress=False, eval_episodes=0, device="cpu")
+    cfg = preset_config("cpu", progress=False, eval_episodes=0, device="cpu",
+                        total_steps=cfg.batch_size * iterations, checkpoint_every=10**9)
+    tr = Trainer(cfg, torch.device("cpu"))
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            run = RunFolder.create(Path(d) / "run", cfg.to_dict())
+            t = time.perf_counter()
+            tr.train(run, run.checkpoints_dir)
+            wall = time.perf_counter() - t
+            recs = run.metrics.read()
+    finally:
+        tr.close()
+    sps = cfg.total_steps / wall
+    roll = statistics.mean(r["perf/rollout_s"] for r in recs)
+    upd = statistics.mean(r["perf/update_s"] for r in recs)
+    row("train", f"cpu preset ({cfg.num_envs}x{cfg.num_steps}, mb {cfg.minibatch_size}, "
+        f"{cfg.update_epochs} epochs), {iterations} iterations",
+        f"{sps:.0f} steps/s (rollout {roll:.1f} s + update {upd:.1f} s per {cfg.batch_size} steps)")
+    return sps
+
+
+def _fake_rollout(spec, action_dim: int, n: int) -> Rollout:
+    g = torch.Generator().manual_seed(0)
+    obs = {}
+    if spec.rgb:
+        obs["rgb"] = torch.randint(0, 255, (n, *spec.rgb), dtype=torch.uint8, generator=g)
+    if spec.tactile:
+        obs["tactile"] = torch.randn((n, *spec.tactile), generator=g)
+    if spec.proprio:
+        obs["proprio"] = torch.randn((n, *spec.proprio), generator=g)
+    z = torch.zeros(n)
+    return Rollout(obs, torch.randn(n, action_dim, generator=g), z - 3.0, z, torch.randn(n, generator=g),
+                   torch.randn(n, generator=g), torch.arange(n) % 32, torch.arange(n) // 32,
+                   torch.zeros(n, dtype=torch.long))
+
+
+def _spec():
+    envs = make_vector_env(task_env_fns(TASK, 1, 0, 4, {}), "sync")
+    try:
+        return env_spec(envs)
+    finally:
+        envs.close()
+
+
+def bench_paper_update(raw_sps: float) -> None:
+    spec, adim = _spec()
+    cfg = preset_config("paper", device="cpu")
+    method, policy = build_agent(cfg.method, cfg.method_kwargs, spec, adim, cfg, torch.device("cpu"))
+    opt = torch.optim.Adam([*method.parameters(), *policy.parameters()], lr=cfg.learning_rate)
+    ro = _fake_rollout(spec, adim, cfg.batch_size)
+    hp = PPOHyper(update_epochs=1, minibatch_size=cfg.minibatch_size)
+    t = time.perf_counter()
+    ppo_update(method, policy, opt, ro, hp, 0, torch.device("cpu"))
+    epoch_s = time.perf_counter() - t
+    update_s = epoch_s * cfg.update_epochs
+    roll_s = cfg.batch_size / raw_sps  # rollout at least as slow as the raw envs
+    row("train", "paper preset update (paper-size ViTaS, 8 x 512 minibatches = 1 epoch of 4096)",
+        f"{epoch_s:.1f} s per epoch -> {update_s:.0f} s per 10-epoch update -> "
+        f"<= {cfg.batch_size / (update_s + roll_s):.1f} steps/s")
+
+
+def _update_cost(method_name: str, opts: dict, spec, adim: int, mb: int, reps: int) -> tuple[float, float]:
+    """(median seconds, FLOPs) of one minibatch update: forward + backward + Adam step."""
+    cfg = preset_config("cpu", method=method_name, minibatch_size=mb, device="cpu")
+    method, policy = build_agent(method_name, opts, spec, adim, cfg, torch.device("cpu"))
+    opt = torch.optim.Adam([*method.parameters(), *policy.parameters()], lr=1e-4)
+    ro = _fake_rollout(spec, adim, mb)
+    hp = PPOHyper(update_epochs=1, minibatch_size=mb)
+    ppo_update(method, policy, opt, ro, hp, 0, torch.device("cpu"))  # warm-up
+    with FlopCounterMode(display=False) as fc:
+        ppo_update(method, policy, opt, ro, hp, 1, torch.device("cpu"))
+    flops = fc.get_total_flops()
+    ts = []
+    for i in range(reps):
+        t = time.perf_counter()
+        ppo_update(method, policy, opt, ro, hp, 2 + i, torch.device("cpu"))
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts), flops
+
+
+def _conv_stack_cost(flops_target: float, mb: int, reps: int) -> tuple[float, float]:
+    """A plain conv stack (12x64x64 input, 3 strided convs + 1x1, Linear) scaled to ~flops_target."""
+    best = None
+    for w in (8, 12, 16, 24, 32, 48, 64, 96):
+        net = nn.Sequential(nn.Conv2d(12, w, 4, 2, 1), nn.ReLU(), nn.Conv2d(w, 2 * w, 4, 2, 1), nn.ReLU(),
+                            nn.Conv2d(2 * w, 4 * w, 4, 2, 1), nn.ReLU(), nn.Conv2d(4 * w, 4 * w, 1),
+                            nn.Flatten(), nn.Linear(4 * w * 64, 128))
+        x = torch.rand(mb, 12, 64, 64)
+        opt = torch.optim.Adam(net.parameters())
+        with FlopCounterMode(display=False) as fc:
+            net(x).pow(2).mean().backward()
+        f = fc.get_total_flops()
+        if best is None or abs(np.log(f / flops_target)) < abs(np.log(best[1] / flops_target)):
+            best = (net, f, opt, x)
+    net, f, opt, x = best
+    ts = []
+    for i in range(reps + 1):
+        t = time.perf_counter()
+        opt.zero_grad()
+        net(x).pow(2).mean().backward()
+        opt.step()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts[1:]), f
+
+
+def bench_flops_and_update(reps: int, do_flops: bool, do_update: bool) -> None:
+    spec, adim = _spec()
+    cfg = preset_config("cpu")
+    mb = cfg.minibatch_size
+    vitas_s, vitas_f = _update_cost("vitas", cfg.method_kwargs, spec, adim, mb, reps)
+    if do_flops:
+        conv_s, conv_f = _conv_stack_cost(vitas_f, mb, reps)
+        ours, plain = vitas_f / vitas_s / 1e9, conv_f / conv_s / 1e9
+        row("flops", f"ViTaS (cpu preset sizes) update, minibatch {mb}",
+            f"{vitas_f / 1e9:.1f} GFLOP in {vitas_s:.2f} s = {ours:.1f} GFLOP/s")
+        row("flops", "plain conv stack of similar FLOPs, same minibatch",
+            f"{conv_f / 1e9:.1f} GFLOP in {conv_s:.2f} s = {plain:.1f} GFLOP/s "
+            f"(ViTaS reaches {100 * ours / plain:.0f}% of it)")
+    if do_update:
+        plain_opts = {"encoder_size": cfg.method_kwargs.get("encoder_size", "paper")}
+        cnn_s, _ = _update_cost("cnn", plain_opts, spec, adim, mb, reps)
+        row("update", f"ViTaS vs plain PPO update ('cnn', same encoders), minibatch {mb}",
+            f"{vitas_s:.2f} s vs {cnn_s:.2f} s = {vitas_s / cnn_s:.2f}x (target <= 1.5x)")
+
+
+def bench_sb3(ours_sps: float | None, iterations: int) -> None:
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from vitas.envs.wrappers import make_env
+
+    class ChannelsFirst(gym.ObservationWrapper):
+        """rgb [F, H, W, 3] -> [F*3, H, W] uint8 so SB3's CombinedExtractor uses its NatureCNN."""
+
+        def __init__(self, env):
+            super().__init__(env)
+            sp = dict(env.observation_space.spaces)
+            f, h, w, c = sp["rgb"].shape
+            sp["rgb"] = gym.spaces.Box(0, 255, (f * c, h, w), np.uint8)
+            self.observation_space = gym.spaces.Dict(sp)
+
+        def observation(self, obs):
+            obs = dict(obs)
+            f, h, w, c = obs["rgb"].shape
+            obs["rgb"] = np.ascontiguousarray(obs["rgb"].transpose(0, 3, 1, 2).reshape(f * c, h, w))
+            return obs
+
+    cfg = preset_config("cpu")
+    venv = VecNormalize(DummyVecEnv([lambda i=i: ChannelsFirst(make_env(TASK, 4, seed=i))
+                                     for i in range(cfg.num_envs)]), norm_obs=False, norm_reward=True)
+    model = PPO("MultiInputPolicy", venv, n_steps=cfg.num_steps, batch_size=cfg.minibatch_size,
+                n_epochs=cfg.update_epochs, learning_rate=cfg.learning_rate, verbose=0, seed=0, device="cpu")
+    steps = cfg.batch_size * iterations
+    t = time.perf_counter()
+    model.learn(steps)
+    sps = steps / (time.perf_counter() - t)
+    venv.close()
+    n_params = sum(p.numel() for p in model.policy.parameters())
+    msg = f"{sps:.0f} steps/s ({n_params / 1e6:.2f}M params, same rollout/minibatch/epochs)"
+    if ours_sps:
+        msg += f"; ours / SB3 = {ours_sps / sps:.2f}x (target >= 1.5x)"
+    row("sb3", "Stable-Baselines3 PPO MultiInputPolicy", msg)
+
+
+def bench_memory(iterations: int) -> None:
+    cfg = preset_config("cpu")
+    with tempfile.TemporaryDirectory() as d:
+        cmd = [sys.executable, "-m", "vitas.cli", "train", "--total-steps", str(cfg.batch_size * iterations),
+               "--run-dir", str(Path(d) / "run"), "--eval-episodes", "0", "--no-progress"]
+        subprocess.run(cmd, check=True, capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    row("memory", f"peak RSS of `vitas train` (cpu preset defaults, {iterations} iterations)",
+        f"{kb / 1024**2:.2f} GB (target <= 4 GB)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--only", default="raw,train,flops,update,sb3,memory", help="comma-separated sections")
+    p.add_argument("--iterations", type=int, default=2, help="training iterations to time")
+    p.add_argument("--reps", type=int, default=3, help="timed repeats of minibatch updates")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (cpu preset uses 1)")
+    p.add_argument("--markdown", default=None, help="write the table to this file")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    only = set(args.only.split(","))
+    raw = bench_raw(preset_config("cpu").num_envs, 512) if only & {"raw", "train"} else None
+    ours = None
+    if "train" in only:
+        ours = bench_train_cpu(args.iterations)
+        row("train", "ratio to raw env throughput", f"{ours / raw:.2f}")
+        bench_paper_update(raw)
+    if only & {"flops", "update"}:
+        bench_flops_and_update(args.reps, "flops" in only, "update" in only)
+    if "sb3" in only:
+        bench_sb3(ours, args.iterations)
+    if "memory" in only:
+        bench_memory(args.iterations)
+    if args.markdown:
+        load = os.getloadavg()
+        lines = [
+            "<!-- written by benchmarks/bench_train.py -->",
+            (f"Command: `python benchmarks/bench_train.py {' '.join(argv or sys.argv[1:])}` "
+            f"(torch {torch.__version__}, {os.cpu_count()} CPUs, {args.threads} torch thread(s), "
+            f"load average at the end {load[0]:.1f}: the machine was shared, figures are noisy)"),
+            "", "| section | measurement | result |", "| --- | --- | --- |",
+        ]
+        lines += [f"| {s} | {w} | {v} |" for s, w, v in ROWS]
+        Path(args.markdown).write_text("\n".join(lines) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
