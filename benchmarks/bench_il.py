@@ -1,6 +1,6 @@
 """Diffusion Policy benchmarks: training updates/s per encoder, inference latency per chunk.
 
-  python benchmarks/bench_il.py                     # default networks, CPU, writes docs/_bench_il.md
+  python benchmarks/bench_il.py                     # default networks, CPU, 1 thread (figures: docs/_bench_il.md)
   python benchmarks/bench_il.py --threads 1 --batch 64 --train-iters 5 --repeats 10
 
 Inputs are synthetic tensors with the task shapes (64x64 cameras, 2 tactile pads of 3x32x32,
@@ -82,7 +82,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--encoders", default="vitas,cnn,transformer")
-    ap.add_argument("--out", default="docs/_bench_il.md", help="markdown table ('' = none)")
+    ap.add_argument("--out", default="", help="also write the markdown table to this file")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -125,9 +125,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-steps", type=int, default=None, help="episode length (default: as collected)")
     p.add_argument("--task", default=None, help="task (default: the one trained on)")
     p.add_argument("--no-ema", action="store_true", help="evaluate the raw weights, not the EMA")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default 1: batch-1 inference gains nothing from more, and "
+                   "oversubscribed threads on a shared CPU are 10x slower; 0 = torch default)")
     a = p.parse_args(list(sys.argv[1:] if argv is None else argv))
     if a.episodes < 1:
         p.error(f"--episodes must be >= 1, got {a.episodes}")
+    if a.threads:
+        torch.set_num_threads(a.threads)
     run = Path(a.run)
     if a.checkpoint:
         ckpt = Path(a.checkpoint)
