@@ -91,8 +91,8 @@ def main() -> None:
     head = (f"Device: {args.device} ({dev}), torch {torch.__version__}, {torch.get_num_threads()} threads; "
             f"default network (U-Net down_dims {DiffusionPolicyConfig().down_dims}); median (minimum) over "
             f"{args.repeats} calls, batch 1.\n\n")
-    lines = [f"| encoder | params (M) | train updates/s (batch {args.batch}) | DDIM 16 ms (min) | "
-             "DDIM 8 ms (min) | DDPM 100 ms (min) |", "|---|---|---|---|---|---|"]
+    lines = [(f"| encoder | params (M) | train updates/s (batch {args.batch}) | DDIM 16 ms (min) | "
+              "DDIM 8 ms (min) | DDPM 100 ms (min) |"), "|---|---|---|---|---|---|"]
     for r in rows:
         lat = " | ".join(f"{r[f'latency_ms_{k}']:.0f} ({r[f'latency_ms_{k}_min']:.0f})"
                          for k in ("ddim16", "ddim8", "ddpm100"))

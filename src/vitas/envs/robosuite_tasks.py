@@ -40,6 +40,7 @@ robosuite itself is imported only when an environment is created.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import functools
 import logging
 import math
@@ -65,9 +66,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 FRONT_CAMERA = "vitas_front"
 TACTILE_MODELS = ("pad32", "real16")
-# Geom groups drawn by our camera: robosuite puts visual meshes in group 1; group 0 holds the
-# collision geoms, group 2 the controller's target markers; pads (if they add geoms) are kept
-# out of group 1 by their own module, so drawing only group 1 hides every internal.
+# Geom groups drawn by our camera: robosuite puts visual geoms in group 1, collision geoms in
+# group 0 and the controller's target markers in group 2; vitas.envs.tactile's pad boxes are in
+# group 1 (visible: they are the finger's surface) and its taxel reference geoms in group 5.
+# Drawing only group 1 hides every internal.
 _VISIBLE_GEOM_GROUPS = (1,)
 PRIMITIVE_SLICES, PRIMITIVE_STACKS = 16, 4  # camera tessellation of primitives (MuJoCo: 28, 16)
 
@@ -635,6 +637,12 @@ def task_pads(task: RobosuiteTask, tactile_model: str = "pad32") -> list[Any]:
 # --------------------------------------------------------------------------------------------
 
 
+def _close_quietly(renderer: Any) -> None:
+    """Close a renderer at interpreter exit; another library may have shut EGL down already."""
+    with contextlib.suppress(Exception):  # nothing left to release at exit
+        renderer.close()
+
+
 class RobosuiteTactileEnv(gym.Env):
     """A robosuite task with tactile pads and a fast camera, as a gymnasium env (dict obs).
 
@@ -813,7 +821,7 @@ class RobosuiteTactileEnv(gym.Env):
             # an env never closed would leave its EGL context to the interpreter's teardown,
             # which raises; atexit runs last-in first-out, so this runs before MuJoCo's own
             # EGL shutdown (registered when the renderer above created its context)
-            self._close_renderer = self._renderer.close
+            self._close_renderer = functools.partial(_close_quietly, self._renderer)
             atexit.register(self._close_renderer)
             flags = self._renderer.scene.flags
             flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False

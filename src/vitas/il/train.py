@@ -263,8 +263,8 @@ class ILTrainer:
         restore_rng_state(tensors, meta["rng"])
         self.update = int(meta["update"])
         self.sched.last_epoch = self.update  # the LR of update `self.update`, as if stepped
-        for g, base in zip(self.opt.param_groups, self.sched.base_lrs):
-            g["lr"] = base * self.lr_factor(self.update)
+        for g, lr0 in zip(self.opt.param_groups, self.sched.base_lrs):
+            g["lr"] = lr0 * self.lr_factor(self.update)
 
     def train(self, run: RunFolder) -> dict[str, Any]:
         from tqdm import tqdm
