@@ -72,8 +72,14 @@ def bench_raw(num_envs: int, steps: int) -> float:
 
 def bench_train_cpu(iterations: int) -> float:
     cfg = preset_config("cpu", progress=False, eval_episodes=0, device="cpu")
-    cfg = preset_config("cpu", progress=False, eval_episodes=0, device="cpu",
-                        total_steps=cfg.batch_size * iterations, checkpoint_every=10**9)
+    cfg = preset_config(
+        "cpu",
+        progress=False,
+        eval_episodes=0,
+        device="cpu",
+        total_steps=cfg.batch_size * iterations,
+        checkpoint_every=10**9,
+    )
     tr = Trainer(cfg, torch.device("cpu"))
     try:
         with tempfile.TemporaryDirectory() as d:
@@ -87,9 +93,12 @@ def bench_train_cpu(iterations: int) -> float:
     sps = cfg.total_steps / wall
     roll = statistics.mean(r["perf/rollout_s"] for r in recs)
     upd = statistics.mean(r["perf/update_s"] for r in recs)
-    row("train", f"cpu preset ({cfg.num_envs}x{cfg.num_steps}, mb {cfg.minibatch_size}, "
+    row(
+        "train",
+        f"cpu preset ({cfg.num_envs}x{cfg.num_steps}, mb {cfg.minibatch_size}, "
         f"{cfg.update_epochs} epochs), {iterations} iterations",
-        f"{sps:.0f} steps/s (rollout {roll:.1f} s + update {upd:.1f} s per {cfg.batch_size} steps)")
+        f"{sps:.0f} steps/s (rollout {roll:.1f} s + update {upd:.1f} s per {cfg.batch_size} steps)",
+    )
     return sps
 
 
@@ -103,9 +112,17 @@ def _fake_rollout(spec, action_dim: int, n: int) -> Rollout:
     if spec.proprio:
         obs["proprio"] = torch.randn((n, *spec.proprio), generator=g)
     z = torch.zeros(n)
-    return Rollout(obs, torch.randn(n, action_dim, generator=g), z - 3.0, z, torch.randn(n, generator=g),
-                   torch.randn(n, generator=g), torch.arange(n) % 32, torch.arange(n) // 32,
-                   torch.zeros(n, dtype=torch.long))
+    return Rollout(
+        obs,
+        torch.randn(n, action_dim, generator=g),
+        z - 3.0,
+        z,
+        torch.randn(n, generator=g),
+        torch.randn(n, generator=g),
+        torch.arange(n) % 32,
+        torch.arange(n) // 32,
+        torch.zeros(n, dtype=torch.long),
+    )
 
 
 def _spec():
@@ -119,7 +136,9 @@ def _spec():
 def bench_paper_update(raw_sps: float) -> None:
     spec, adim = _spec()
     cfg = preset_config("paper", device="cpu")
-    method, policy = build_agent(cfg.method, cfg.method_kwargs, spec, adim, cfg, torch.device("cpu"))
+    method, policy = build_agent(
+        cfg.method, cfg.method_kwargs, spec, adim, cfg, torch.device("cpu")
+    )
     opt = torch.optim.Adam([*method.parameters(), *policy.parameters()], lr=cfg.learning_rate)
     ro = _fake_rollout(spec, adim, cfg.batch_size)
     hp = PPOHyper(update_epochs=1, minibatch_size=cfg.minibatch_size)
@@ -128,12 +147,17 @@ def bench_paper_update(raw_sps: float) -> None:
     epoch_s = time.perf_counter() - t
     update_s = epoch_s * cfg.update_epochs
     roll_s = cfg.batch_size / raw_sps  # rollout at least as slow as the raw envs
-    row("train", "paper preset update (paper-size ViTaS, 8 x 512 minibatches = 1 epoch of 4096)",
+    row(
+        "train",
+        "paper preset update (paper-size ViTaS, 8 x 512 minibatches = 1 epoch of 4096)",
         f"{epoch_s:.1f} s per epoch -> {update_s:.0f} s per 10-epoch update -> "
-        f"<= {cfg.batch_size / (update_s + roll_s):.1f} steps/s")
+        f"<= {cfg.batch_size / (update_s + roll_s):.1f} steps/s",
+    )
 
 
-def _update_cost(method_name: str, opts: dict, spec, adim: int, mb: int, reps: int) -> tuple[float, float]:
+def _update_cost(
+    method_name: str, opts: dict, spec, adim: int, mb: int, reps: int
+) -> tuple[float, float]:
     """(median seconds, FLOPs) of one minibatch update: forward + backward + Adam step."""
     cfg = preset_config("cpu", method=method_name, minibatch_size=mb, device="cpu")
     method, policy = build_agent(method_name, opts, spec, adim, cfg, torch.device("cpu"))
@@ -153,12 +177,20 @@ def _update_cost(method_name: str, opts: dict, spec, adim: int, mb: int, reps: i
 
 
 def _conv_stack_cost(flops_target: float, mb: int, reps: int) -> tuple[float, float]:
-    """A plain conv stack (12x64x64 input, 3 strided convs + 1x1, Linear) scaled to ~flops_target."""
+    """A plain conv stack (12x64x64 input, 3 strided convs + 1x1, Linear), ~flops_target FLOPs."""
     best = None
     for w in (8, 12, 16, 24, 32, 48, 64, 96):
-        net = nn.Sequential(nn.Conv2d(12, w, 4, 2, 1), nn.ReLU(), nn.Conv2d(w, 2 * w, 4, 2, 1), nn.ReLU(),
-                            nn.Conv2d(2 * w, 4 * w, 4, 2, 1), nn.ReLU(), nn.Conv2d(4 * w, 4 * w, 1),
-                            nn.Flatten(), nn.Linear(4 * w * 64, 128))
+        net = nn.Sequential(
+            nn.Conv2d(12, w, 4, 2, 1),
+            nn.ReLU(),
+            nn.Conv2d(w, 2 * w, 4, 2, 1),
+            nn.ReLU(),
+            nn.Conv2d(2 * w, 4 * w, 4, 2, 1),
+            nn.ReLU(),
+            nn.Conv2d(4 * w, 4 * w, 1),
+            nn.Flatten(),
+            nn.Linear(4 * w * 64, 128),
+        )
         x = torch.rand(mb, 12, 64, 64)
         opt = torch.optim.Adam(net.parameters())
         with FlopCounterMode(display=False) as fc:
@@ -185,16 +217,25 @@ def bench_flops_and_update(reps: int, do_flops: bool, do_update: bool) -> None:
     if do_flops:
         conv_s, conv_f = _conv_stack_cost(vitas_f, mb, reps)
         ours, plain = vitas_f / vitas_s / 1e9, conv_f / conv_s / 1e9
-        row("flops", f"ViTaS (cpu preset sizes) update, minibatch {mb}",
-            f"{vitas_f / 1e9:.1f} GFLOP in {vitas_s:.2f} s = {ours:.1f} GFLOP/s")
-        row("flops", "plain conv stack of similar FLOPs, same minibatch",
+        row(
+            "flops",
+            f"ViTaS (cpu preset sizes) update, minibatch {mb}",
+            f"{vitas_f / 1e9:.1f} GFLOP in {vitas_s:.2f} s = {ours:.1f} GFLOP/s",
+        )
+        row(
+            "flops",
+            "plain conv stack of similar FLOPs, same minibatch",
             f"{conv_f / 1e9:.1f} GFLOP in {conv_s:.2f} s = {plain:.1f} GFLOP/s "
-            f"(ViTaS reaches {100 * ours / plain:.0f}% of it)")
+            f"(ViTaS reaches {100 * ours / plain:.0f}% of it)",
+        )
     if do_update:
         plain_opts = {"encoder_size": cfg.method_kwargs.get("encoder_size", "paper")}
         cnn_s, _ = _update_cost("cnn", plain_opts, spec, adim, mb, reps)
-        row("update", f"ViTaS vs plain PPO update ('cnn', same encoders), minibatch {mb}",
-            f"{vitas_s:.2f} s vs {cnn_s:.2f} s = {vitas_s / cnn_s:.2f}x (target <= 1.5x)")
+        row(
+            "update",
+            f"ViTaS vs plain PPO update ('cnn', same encoders), minibatch {mb}",
+            f"{vitas_s:.2f} s vs {cnn_s:.2f} s = {vitas_s / cnn_s:.2f}x (target <= 1.5x)",
+        )
 
 
 def bench_sb3(ours_sps: float | None, iterations: int) -> None:
@@ -221,10 +262,24 @@ def bench_sb3(ours_sps: float | None, iterations: int) -> None:
             return obs
 
     cfg = preset_config("cpu")
-    venv = VecNormalize(DummyVecEnv([lambda i=i: ChannelsFirst(make_env(TASK, 4, seed=i))
-                                     for i in range(cfg.num_envs)]), norm_obs=False, norm_reward=True)
-    model = PPO("MultiInputPolicy", venv, n_steps=cfg.num_steps, batch_size=cfg.minibatch_size,
-                n_epochs=cfg.update_epochs, learning_rate=cfg.learning_rate, verbose=0, seed=0, device="cpu")
+    venv = VecNormalize(
+        DummyVecEnv(
+            [lambda i=i: ChannelsFirst(make_env(TASK, 4, seed=i)) for i in range(cfg.num_envs)]
+        ),
+        norm_obs=False,
+        norm_reward=True,
+    )
+    model = PPO(
+        "MultiInputPolicy",
+        venv,
+        n_steps=cfg.num_steps,
+        batch_size=cfg.minibatch_size,
+        n_epochs=cfg.update_epochs,
+        learning_rate=cfg.learning_rate,
+        verbose=0,
+        seed=0,
+        device="cpu",
+    )
     steps = cfg.batch_size * iterations
     t = time.perf_counter()
     model.learn(steps)
@@ -240,17 +295,35 @@ def bench_sb3(ours_sps: float | None, iterations: int) -> None:
 def bench_memory(iterations: int) -> None:
     cfg = preset_config("cpu")
     with tempfile.TemporaryDirectory() as d:
-        cmd = [sys.executable, "-m", "vitas.cli", "train", "--total-steps", str(cfg.batch_size * iterations),
-               "--run-dir", str(Path(d) / "run"), "--eval-episodes", "0", "--no-progress"]
-        subprocess.run(cmd, check=True, capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+        cmd = [
+            sys.executable,
+            "-m",
+            "vitas.cli",
+            "train",
+            "--total-steps",
+            str(cfg.batch_size * iterations),
+            "--run-dir",
+            str(Path(d) / "run"),
+            "--eval-episodes",
+            "0",
+            "--no-progress",
+        ]
+        subprocess.run(
+            cmd, check=True, capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"}
+        )
     kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    row("memory", f"peak RSS of `vitas train` (cpu preset defaults, {iterations} iterations)",
-        f"{kb / 1024**2:.2f} GB (target <= 4 GB)")
+    row(
+        "memory",
+        f"peak RSS of `vitas train` (cpu preset defaults, {iterations} iterations)",
+        f"{kb / 1024**2:.2f} GB (target <= 4 GB)",
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--only", default="raw,train,flops,update,sb3,memory", help="comma-separated sections")
+    p.add_argument(
+        "--only", default="raw,train,flops,update,sb3,memory", help="comma-separated sections"
+    )
     p.add_argument("--iterations", type=int, default=2, help="training iterations to time")
     p.add_argument("--reps", type=int, default=3, help="timed repeats of minibatch updates")
     p.add_argument("--threads", type=int, default=1, help="torch threads (cpu preset uses 1)")
@@ -274,10 +347,15 @@ def main(argv: list[str] | None = None) -> int:
         load = os.getloadavg()
         lines = [
             "<!-- written by benchmarks/bench_train.py -->",
-            (f"Command: `python benchmarks/bench_train.py {' '.join(argv or sys.argv[1:])}` "
-            f"(torch {torch.__version__}, {os.cpu_count()} CPUs, {args.threads} torch thread(s), "
-            f"load average at the end {load[0]:.1f}: the machine was shared, figures are noisy)"),
-            "", "| section | measurement | result |", "| --- | --- | --- |",
+            (
+                f"Command: `python benchmarks/bench_train.py {' '.join(argv or sys.argv[1:])}` "
+                f"(torch {torch.__version__}, {os.cpu_count()} CPUs, {args.threads} torch "
+                f"thread(s), "
+                f"load average at the end {load[0]:.1f}: the machine was shared, figures are noisy)"
+            ),
+            "",
+            "| section | measurement | result |",
+            "| --- | --- | --- |",
         ]
         lines += [f"| {s} | {w} | {v} |" for s, w, v in ROWS]
         Path(args.markdown).write_text("\n".join(lines) + "\n")

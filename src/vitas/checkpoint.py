@@ -150,7 +150,9 @@ def save_checkpoint(
         "kind": kind,
         "tensors_file": st_path.name,
         "sha256": _sha256(st_path),
-        "tensors": {k: [str(v.dtype).removeprefix("torch."), list(v.shape)] for k, v in flat.items()},
+        "tensors": {
+            k: [str(v.dtype).removeprefix("torch."), list(v.shape)] for k, v in flat.items()
+        },
         "meta": meta,
     }
     atomic_write_text(json_path, json.dumps(record, indent=1, default=_json_default))
@@ -272,7 +274,7 @@ def prefixed(prefix: str, state: dict[str, Tensor]) -> dict[str, Tensor]:
 def unprefixed(prefix: str, tensors: dict[str, Tensor]) -> dict[str, Tensor]:
     """Inverse of ``prefixed``: the entries under ``prefix/`` with the prefix removed."""
     p = prefix + "/"
-    return {k[len(p):]: v for k, v in tensors.items() if k.startswith(p)}
+    return {k[len(p) :]: v for k, v in tensors.items() if k.startswith(p)}
 
 
 def load_module_state(module: torch.nn.Module, state: dict[str, Tensor], what: str) -> None:
@@ -289,12 +291,16 @@ def load_module_state(module: torch.nn.Module, state: dict[str, Tensor], what: s
             detail.append(f"unexpected {extra[:4]}")
         if shape_bad:
             k = shape_bad[0]
-            detail.append(f"shape of {k}: checkpoint {tuple(state[k].shape)} vs {tuple(own[k].shape)}")
+            detail.append(
+                f"shape of {k}: checkpoint {tuple(state[k].shape)} vs {tuple(own[k].shape)}"
+            )
         raise CheckpointError(f"checkpoint does not match the {what}: " + "; ".join(detail))
     module.load_state_dict(state)
 
 
-def optimizer_state(opt: torch.optim.Optimizer, prefix: str = "optim") -> tuple[dict[str, Tensor], dict]:
+def optimizer_state(
+    opt: torch.optim.Optimizer, prefix: str = "optim"
+) -> tuple[dict[str, Tensor], dict]:
     """Split ``opt.state_dict()`` into tensors (``prefix/state/<pid>/<key>``) and JSON."""
     sd = opt.state_dict()
     tensors: dict[str, Tensor] = {}
@@ -316,13 +322,15 @@ def load_optimizer_state(
     p = prefix + "/state/"
     for k, v in tensors.items():
         if k.startswith(p):
-            pid, key = k[len(p):].split("/", 1)
+            pid, key = k[len(p) :].split("/", 1)
             state.setdefault(int(pid), {})[key] = v
     for pid, sc in js.get("scalars", {}).items():
         state.setdefault(int(pid), {}).update(sc)
     groups = js["param_groups"]
     own = opt.state_dict()["param_groups"]
-    if len(groups) != len(own) or any(len(a["params"]) != len(b["params"]) for a, b in zip(groups, own)):
+    if len(groups) != len(own) or any(
+        len(a["params"]) != len(b["params"]) for a, b in zip(groups, own)
+    ):
         raise CheckpointError(
             "checkpoint optimizer has parameter groups of sizes "
             f"{[len(g['params']) for g in groups]}, this model's optimizer "

@@ -62,7 +62,7 @@ class MetricsLog:
         return out
 
     def truncate_after(self, step: int) -> int:
-        """Keep only records with ``step <= step`` (atomic rewrite); returns how many were dropped."""
+        """Keep only records with ``step <= step`` (atomic rewrite); returns the number dropped."""
         recs = self.read()
         keep = [r for r in recs if int(r.get("step", 0)) <= step]
         text = "".join(json.dumps(r, default=_json_default) + "\n" for r in keep)

@@ -333,6 +333,45 @@ def test_wipe_pads_feel_the_table_and_robosuite_sensors_stay_fresh():
         env.close()
 
 
+def test_wipe_tool_with_pads_still_wipes_markers():
+    # robosuite wipes a marker only if it lies above the plane of the tool's corner geoms: pads
+    # standing proud of the surface (or with friction 1 instead of the tool's 0.001) broke that
+    env = make("wipe", render_camera=False)
+    try:
+        env.reset(seed=0)
+        e = env.unwrapped
+        rs = e.rs
+        for _ in range(80):
+            left = [m for m in rs.model.mujoco_arena.markers if m not in rs.wiped_markers]
+            pos = np.stack([e._data.xpos[rs.sim.model.body_name2id(m.root_body)] for m in left])
+            eef = e.eef_pos()
+            target = pos[np.argmin(np.linalg.norm(pos[:, :2] - eef[:2], axis=1))].copy()
+            target[2] += 0.05 if np.linalg.norm(target[:2] - eef[:2]) > 0.02 else -0.06
+            action = np.zeros(6)
+            action[:3] = pos_action(env, target, gain=0.4)
+            env.step(action)
+        assert e.sim_state()["markers_left"] <= 95
+    finally:
+        env.close()
+
+
+def test_pads_take_robosuite_contact_parameters():
+    for task, template in (
+        ("lift", "gripper0_right_finger1_pad_collision"),
+        ("wipe", "gripper0_right_wiping_surface1a"),
+    ):
+        env = make(task, render_camera=False)
+        try:
+            m = env.unwrapped._model
+            pad = m.geom(f"{env.unwrapped._pads[0].name}_pad")
+            ref = m.geom(template)
+            np.testing.assert_array_equal(pad.friction, ref.friction)
+            np.testing.assert_array_equal(pad.solref, ref.solref)
+            np.testing.assert_array_equal(pad.solimp, ref.solimp)
+        finally:
+            env.close()
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["lift", "lift-cap", "lift-can"])
 def test_scripted_lift_success_rate_10_seeds(task):

@@ -2,8 +2,7 @@
 
 Measured on seeds 0-11 with render_camera=False (physics only; the experts read the simulator):
   stack 11/12, assembly 11/12 (the misses: a grasp that never closes on the object in time);
-  wipe: 2/2 on robosuite's own Wipe, 0 on the vitas `wipe` task (its tactile pads under the
-  tool hold the tool's corners above the markers; see docs/il.md), hence the xfail below.
+  wipe: 2/2 on robosuite's own Wipe; 5/6 on the vitas `wipe` task (pads flush under the tool).
 These tests run 6 seeds each and require >= 5 successes.
 """
 
@@ -42,8 +41,6 @@ def test_expert_succeeds_on_most_seeds(task):
     assert success_count(task) >= MIN_SUCCESS
 
 
-@pytest.mark.xfail(strict=True, reason="vitas wipe env: the tactile pads under the wiping tool keep "
-                   "its corners 1 mm above the markers, so no marker is ever wiped (see docs/il.md)")
 def test_wipe_expert_on_the_vitas_task():
     assert success_count("wipe") >= MIN_SUCCESS
 

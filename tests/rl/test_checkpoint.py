@@ -36,7 +36,9 @@ def test_round_trip_and_no_temp_files(tmp_path):
     assert set(tensors) == {"a", "b/c"}
     assert torch.equal(tensors["a"], t["a"]) and tensors["b/c"].dtype == torch.int64
     assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "step_0000000005.json", "step_0000000005.safetensors"]
+        "step_0000000005.json",
+        "step_0000000005.safetensors",
+    ]
     record = json.loads(js.read_text())
     assert record["format"] == "vitas-checkpoint" and record["tensors"]["a"] == ["float32", [2, 3]]
 
@@ -73,7 +75,10 @@ def test_latest_skips_unfinished_and_prune_keeps_newest(tmp_path):
     assert latest_checkpoint(tmp_path).name == "step_0000000030"
     prune_checkpoints(tmp_path, keep=2, protect=(tmp_path / "step_0000000000",))
     assert [p.name for p in list_checkpoints(tmp_path)] == [
-        "step_0000000000", "step_0000000020", "step_0000000030"]
+        "step_0000000000",
+        "step_0000000020",
+        "step_0000000030",
+    ]
 
 
 def test_optimizer_and_module_round_trip_continue_identically(tmp_path):
@@ -86,8 +91,12 @@ def test_optimizer_and_module_round_trip_continue_identically(tmp_path):
         net(x).pow(2).sum().backward()
         opt.step()
     ot, ojs = optimizer_state(opt)
-    js = save_checkpoint(tmp_path / "step_1", {**prefixed("net", net.state_dict()), **ot},
-                         {"optimizer": ojs}, kind="test")
+    js = save_checkpoint(
+        tmp_path / "step_1",
+        {**prefixed("net", net.state_dict()), **ot},
+        {"optimizer": ojs},
+        kind="test",
+    )
     tensors, meta = load_checkpoint(js)
     net2 = torch.nn.Linear(3, 2)
     opt2 = torch.optim.Adam(net2.parameters(), lr=1e-2)
@@ -106,7 +115,9 @@ def test_mismatched_module_and_optimizer_are_clear_errors():
     with pytest.raises(CheckpointError, match="missing"):
         load_module_state(torch.nn.Linear(3, 4), {}, "net")
     a = torch.optim.Adam(torch.nn.Linear(3, 2).parameters())
-    b = torch.optim.Adam(torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.Linear(2, 2)).parameters())
+    b = torch.optim.Adam(
+        torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.Linear(2, 2)).parameters()
+    )
     t, js = optimizer_state(a)
     with pytest.raises(CheckpointError, match="parameter groups"):
         load_optimizer_state(b, t, js)

@@ -14,9 +14,27 @@ def _register():
 
 def test_paper_preset_is_the_released_settings():
     c = preset_config("paper")
-    assert (c.num_envs, c.num_steps, c.batch_size, c.minibatch_size, c.update_epochs) == (32, 128, 4096, 512, 10)
-    assert (c.learning_rate, c.adam_eps, c.gamma, c.gae_lambda, c.clip_coef) == (1e-4, 1e-5, 0.99, 0.95, 0.2)
-    assert (c.ent_coef, c.vf_coef, c.max_grad_norm, c.total_steps, c.frame_stack) == (0.0, 0.5, 0.5, 3_000_000, 4)
+    assert (c.num_envs, c.num_steps, c.batch_size, c.minibatch_size, c.update_epochs) == (
+        32,
+        128,
+        4096,
+        512,
+        10,
+    )
+    assert (c.learning_rate, c.adam_eps, c.gamma, c.gae_lambda, c.clip_coef) == (
+        1e-4,
+        1e-5,
+        0.99,
+        0.95,
+        0.2,
+    )
+    assert (c.ent_coef, c.vf_coef, c.max_grad_norm, c.total_steps, c.frame_stack) == (
+        0.0,
+        0.5,
+        0.5,
+        3_000_000,
+        4,
+    )
     assert c.norm_reward and c.num_minibatches == 8 and c.norm_obs_keys == ()
     assert c.max_train_minutes is None and c.method_kwargs == {}
 
@@ -25,8 +43,21 @@ def test_default_is_cpu_preset_and_cli_overrides():
     assert TrainConfig() == preset_config("cpu")
     c = parse_config([])
     assert c.preset == "cpu" and c.task == "insertion-easy" and c.method == "vitas"
-    c = parse_config(["--preset", "paper", "--seed", "3", "--num-envs", "8",
-                      "--method-options", "k=5", "variant=released", "--env-options", "noise=0.1"])
+    c = parse_config(
+        [
+            "--preset",
+            "paper",
+            "--seed",
+            "3",
+            "--num-envs",
+            "8",
+            "--method-options",
+            "k=5",
+            "variant=released",
+            "--env-options",
+            "noise=0.1",
+        ]
+    )
     assert (c.preset, c.seed, c.num_envs, c.learning_rate) == ("paper", 3, 8, 1e-4)
     assert c.method_kwargs == {**c.method_kwargs, "k": 5, "variant": "released"}
     assert c.env_kwargs == {"noise": 0.1}
@@ -41,14 +72,17 @@ def test_help_lists_fields_with_docstrings(capsys):
     assert "--minibatch-size" in out and "surrogate clipping coefficient" in out
 
 
-@pytest.mark.parametrize("kw,msg", [
-    ({"total_steps": -5}, "total_steps=-5"),
-    ({"minibatch_size": 2048}, "minibatch_size=2048 is larger than the rollout"),
-    ({"gamma": 1.5}, "gamma=1.5"),
-    ({"vector": "threads"}, "vector='threads'"),
-    ({"hidden_sizes": ()}, "hidden_sizes"),
-    ({"method_options": ("k5",)}, "not of the form key=value"),
-])
+@pytest.mark.parametrize(
+    "kw,msg",
+    [
+        ({"total_steps": -5}, "total_steps=-5"),
+        ({"minibatch_size": 2048}, "minibatch_size=2048 is larger than the rollout"),
+        ({"gamma": 1.5}, "gamma=1.5"),
+        ({"vector": "threads"}, "vector='threads'"),
+        ({"hidden_sizes": ()}, "hidden_sizes"),
+        ({"method_options": ("k5",)}, "not of the form key=value"),
+    ],
+)
 def test_bad_values_name_the_field(kw, msg):
     with pytest.raises(ValueError, match=msg.replace("(", r"\(").replace(")", r"\)")):
         preset_config("cpu", **kw)
@@ -56,21 +90,40 @@ def test_bad_values_name_the_field(kw, msg):
 
 def test_parse_kv():
     assert parse_kv(["a=1", "b=0.5", "c=true", "d=paper", "e=False", "f=[1,2]"], "x") == {
-        "a": 1, "b": 0.5, "c": True, "d": "paper", "e": False, "f": [1, 2]}
+        "a": 1,
+        "b": 0.5,
+        "c": True,
+        "d": "paper",
+        "e": False,
+        "f": [1, 2],
+    }
 
 
 def _toy(tmp_path, *extra):
-    return _toys.TOY_ARGS + ["--total-steps", "256", "--eval-episodes", "0",
-                             "--run-dir", str(tmp_path / "run"), *extra]
+    return _toys.TOY_ARGS + [
+        "--total-steps",
+        "256",
+        "--eval-episodes",
+        "0",
+        "--run-dir",
+        str(tmp_path / "run"),
+        *extra,
+    ]
 
 
-@pytest.mark.parametrize("extra,msg", [
-    (["--task", "no-such-task"], "unknown task 'no-such-task'"),
-    (["--method", "no-such-method"], "unknown method 'no-such-method'"),
-    (["--method-options", "k=100"], "k=100 (positives per sample) is larger than minibatch_size=64"),
-    (["--env-options", "bogus=1"], "unknown option(s) ['bogus']"),
-    (["--device", "cuda:7"], "device='cuda:7'"),
-])
+@pytest.mark.parametrize(
+    "extra,msg",
+    [
+        (["--task", "no-such-task"], "unknown task 'no-such-task'"),
+        (["--method", "no-such-method"], "unknown method 'no-such-method'"),
+        (
+            ["--method-options", "k=100"],
+            "k=100 (positives per sample) is larger than minibatch_size=64",
+        ),
+        (["--env-options", "bogus=1"], "unknown option(s) ['bogus']"),
+        (["--device", "cuda:7"], "device='cuda:7'"),
+    ],
+)
 def test_bad_input_is_a_clear_error_and_writes_nothing(tmp_path, capsys, extra, msg):
     assert main(_toy(tmp_path, *extra)) == 2
     assert msg in capsys.readouterr().err

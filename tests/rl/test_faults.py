@@ -22,8 +22,13 @@ def _records(run):
 
 @pytest.mark.parametrize("mode", ["sync", "async"])
 def test_failing_env_is_reset_and_counted_others_unaffected(mode):
-    fns = task_env_fns(_toys.TOY_TASK, 3, seed=0, frame_stack=2,
-                       options={"fail_mode": "raise", "fail_at": 5, "max_episode_steps": 100})
+    fns = task_env_fns(
+        _toys.TOY_TASK,
+        3,
+        seed=0,
+        frame_stack=2,
+        options={"fail_mode": "raise", "fail_at": 5, "max_episode_steps": 100},
+    )
     fns[1].options = {"max_episode_steps": 100}  # env 1 never fails
     envs = make_vector_env(fns, mode)
     try:
@@ -46,9 +51,21 @@ def test_failing_env_is_reset_and_counted_others_unaffected(mode):
 @pytest.mark.parametrize("fail_mode", ["raise", "nan"])
 def test_training_survives_env_faults(tmp_path, fail_mode):
     run = tmp_path / "run"
-    rc = main(_toys.TOY_ARGS + [
-        "--total-steps", "1024", "--eval-episodes", "0", "--run-dir", str(run),
-        "--env-options", f"fail_mode={fail_mode}", "fail_at=17", "fail_every=50"])
+    rc = main(
+        _toys.TOY_ARGS
+        + [
+            "--total-steps",
+            "1024",
+            "--eval-episodes",
+            "0",
+            "--run-dir",
+            str(run),
+            "--env-options",
+            f"fail_mode={fail_mode}",
+            "fail_at=17",
+            "fail_every=50",
+        ]
+    )
     assert rc == 0
     recs = _records(run)
     assert recs[-1]["step"] == 1024
@@ -62,9 +79,21 @@ def test_training_survives_env_faults(tmp_path, fail_mode):
 def test_non_finite_loss_stops_naming_the_term_and_keeps_last_checkpoint(tmp_path, capsys):
     run = tmp_path / "run"
     # 16 minibatch updates per 256-step iteration; NaN from update 40 (iteration 3)
-    rc = main(_toys.TOY_ARGS + ["--total-steps", "2048", "--eval-episodes", "0", "--run-dir",
-                                str(run), "--checkpoint-every", "512",
-                                "--method-options", "nan_at_update=40"])
+    rc = main(
+        _toys.TOY_ARGS
+        + [
+            "--total-steps",
+            "2048",
+            "--eval-episodes",
+            "0",
+            "--run-dir",
+            str(run),
+            "--checkpoint-every",
+            "512",
+            "--method-options",
+            "nan_at_update=40",
+        ]
+    )
     assert rc == 3
     err = capsys.readouterr().err
     assert "non-finite loss term 'loss_aux'" in err and "minibatch update 40" in err

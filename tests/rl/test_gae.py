@@ -8,7 +8,9 @@ from vitas.rl.ppo import compute_gae
 
 
 def _gae(rewards, values, starts, next_value, next_start, gamma, lam):
-    t = lambda x: torch.tensor(x, dtype=torch.float32)
+    def t(x):
+        return torch.tensor(x, dtype=torch.float32)
+
     return compute_gae(t(rewards), t(values), t(starts), t(next_value), t(next_start), gamma, lam)
 
 
@@ -34,7 +36,9 @@ def test_lambda_one_gives_discounted_monte_carlo_returns():
     r = np.random.default_rng(0).normal(size=(6, 1))
     v = np.random.default_rng(1).normal(size=(6, 1))
     _, ret = _gae(r, v, np.zeros((6, 1)), [0.7], [0], 0.95, 1.0)
-    mc = [sum(0.95**k * r[t + k, 0] for k in range(6 - t)) + 0.95 ** (6 - t) * 0.7 for t in range(6)]
+    mc = [
+        sum(0.95**k * r[t + k, 0] for k in range(6 - t)) + 0.95 ** (6 - t) * 0.7 for t in range(6)
+    ]
     assert ret[:, 0].tolist() == pytest.approx(mc, abs=1e-5)
 
 
@@ -51,7 +55,9 @@ def test_matches_stable_baselines3(gamma, lam):
     dones = (rng.random(N) < 0.3).astype(np.float32)
 
     space = gym.spaces.Box(-1, 1, (2,), np.float32)
-    buf = sb3_buffers.RolloutBuffer(T, space, space, device="cpu", gae_lambda=lam, gamma=gamma, n_envs=N)
+    buf = sb3_buffers.RolloutBuffer(
+        T, space, space, device="cpu", gae_lambda=lam, gamma=gamma, n_envs=N
+    )
     buf.rewards[:] = rewards
     buf.values[:] = values
     buf.episode_starts[:] = starts

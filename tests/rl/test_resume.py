@@ -22,11 +22,23 @@ SCRIPT = (
 def test_resume_after_kill_9(tmp_path):
     _toys.register()
     run = tmp_path / "run"
-    args = _toys.TOY_ARGS + ["--total-steps", "1000000", "--eval-episodes", "0",
-                             "--checkpoint-every", "1024", "--run-dir", str(run)]
+    args = _toys.TOY_ARGS + [
+        "--total-steps",
+        "1000000",
+        "--eval-episodes",
+        "0",
+        "--checkpoint-every",
+        "1024",
+        "--run-dir",
+        str(run),
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, "-c", SCRIPT.format(root=str(ROOT)), *args], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SCRIPT.format(root=str(ROOT)), *args],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     try:
         deadline = time.time() + 120
         while time.time() < deadline:

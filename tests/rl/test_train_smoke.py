@@ -13,15 +13,39 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO
 
 
 def _run(args, timeout=400):
-    return subprocess.run(VITAS + args, check=False, env=ENV, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        VITAS + args, check=False, env=ENV, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def test_train_then_eval_insertion_easy(tmp_path):
     run = tmp_path / "run"
-    p = _run(["train", "--task", "insertion-easy", "--method", "vitas", "--seed", "3",
-              "--total-steps", "256", "--num-envs", "2", "--num-steps", "128",
-              "--minibatch-size", "64", "--update-epochs", "1", "--run-dir", str(run),
-              "--eval-episodes", "0", "--no-progress"])
+    p = _run(
+        [
+            "train",
+            "--task",
+            "insertion-easy",
+            "--method",
+            "vitas",
+            "--seed",
+            "3",
+            "--total-steps",
+            "256",
+            "--num-envs",
+            "2",
+            "--num-steps",
+            "128",
+            "--minibatch-size",
+            "64",
+            "--update-epochs",
+            "1",
+            "--run-dir",
+            str(run),
+            "--eval-episodes",
+            "0",
+            "--no-progress",
+        ]
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert "run folder:" in p.stderr and "curve:" in p.stderr and "checkpoint:" in p.stderr
     summary = json.loads(p.stdout)
@@ -31,9 +55,17 @@ def test_train_then_eval_insertion_easy(tmp_path):
     assert [r["step"] for r in recs] == [256]
     rec = recs[0]
     # PPO's terms and every named term of the ViTaS representation (Eq. 8)
-    for key in ("losses/policy_loss", "losses/value_loss", "losses/entropy", "losses/loss_con",
-                "losses/loss_recon", "losses/loss_kl", "losses/total_loss", "sps",
-                "charts/env_errors"):
+    for key in (
+        "losses/policy_loss",
+        "losses/value_loss",
+        "losses/entropy",
+        "losses/loss_con",
+        "losses/loss_recon",
+        "losses/loss_kl",
+        "losses/total_loss",
+        "sps",
+        "charts/env_errors",
+    ):
         assert key in rec and math.isfinite(rec[key]), key
     assert "charts/episodic_return" in rec and "charts/success_rate" in rec
     assert rec["update_index"] == 4 and rec["charts/env_errors"] == 0

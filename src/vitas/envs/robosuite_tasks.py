@@ -481,6 +481,12 @@ def _initialize_sim_with_pads(self: Any, xml_string: str | None = None) -> None:
         xml = processor(xml)
     spec = mujoco.MjSpec.from_string(xml)
     add_pads(spec, self._vitas_pads)
+    # the pads take over the contacts of robosuite's own pad / wiping geoms: give them those
+    # geoms' contact parameters (Panda pads: friction 2, solref 0.01 0.5; wiping tool: friction
+    # 0.001, it slides), so the task's contact dynamics stay robosuite's
+    for pad_geom, template in self._vitas_pad_contact_like:
+        dst, src = spec.geom(pad_geom), spec.geom(template)
+        dst.friction, dst.solref, dst.solimp = src.friction, src.solref, src.solimp
     # the two finger pads of a closed Panda gripper would press on each other (each stands 1 mm
     # proud): exclude finger-tip/finger-tip contacts so the pads only feel objects
     for body1, body2 in self._vitas_excludes:
@@ -569,9 +575,18 @@ def _env_class(env_name: str) -> type:
 # --------------------------------------------------------------------------------------------
 
 _S = math.sqrt(0.5)
-# The pad's sensing surface stands this far proud of robosuite's own pad / wiping geoms, so the
-# object presses on the tactile pad (coplanar faces would split the contact force between the two).
+# A finger pad's sensing surface stands this far proud of robosuite's own finger pad, so the
+# object presses on the tactile pad (coplanar faces would split the contact force between the
+# two). The wiping pads are flush (see task_pads).
 _PROUD = 0.001
+
+
+# robosuite geom whose contact parameters (friction, solref, solimp) each pad copies;
+# {i}: robot index, {k}: finger 1 / 2 (pads come in pairs, see task_pads)
+_PAD_CONTACT_TEMPLATE = {
+    "panda": "gripper{i}_right_finger{k}_pad_collision",
+    "wiping": "gripper0_right_wiping_surface1a",
+}
 
 
 def task_pads(task: RobosuiteTask, tactile_model: str = "pad32") -> list[Any]:
@@ -587,7 +602,10 @@ def task_pads(task: RobosuiteTask, tactile_model: str = "pad32") -> list[Any]:
 
     Wiping tool: the tool body ``gripper0_right_wiping_gripper`` has a 12 x 5 cm surface whose
     collision boxes end at body z = +15 mm, with body +z pointing down toward the table; two pads
-    of 6 x 5 cm (the surface's two halves along its length) face body +z, 1 mm proud.
+    of 6 x 5 cm (the surface's two halves along its length) face body +z, flush with the surface
+    (not proud: robosuite wipes a marker only when it lies above the plane of the tool's corner
+    geoms, so a pad standing 1 mm proud would hold that plane above the markers; flush, the table
+    load is shared between the pads and robosuite's surface boxes).
     """
     from vitas.envs.tactile import PadConfig
 
@@ -621,7 +639,7 @@ def task_pads(task: RobosuiteTask, tactile_model: str = "pad32") -> list[Any]:
                 PadConfig(
                     name=f"wiping_{side}",
                     body="gripper0_right_wiping_gripper",
-                    pos=(x, 0.0, 0.015 + _PROUD),
+                    pos=(x, 0.0, 0.015),  # flush: see the docstring
                     quat=(1.0, 0.0, 0.0, 0.0),
                     half_size=(0.03, 0.025),
                     sensor_model=tactile_model,
@@ -672,6 +690,10 @@ class RobosuiteTactileEnv(gym.Env):
         rs._vitas_cameras = ((FRONT_CAMERA, task.camera),)
         rs._vitas_light_robot = options.light_robot
         rs._vitas_square_markers = task.square_markers
+        rs._vitas_pad_contact_like = tuple(
+            (f"{pad.name}_pad", _PAD_CONTACT_TEMPLATE[task.pads].format(i=i // 2, k=i % 2 + 1))
+            for i, pad in enumerate(self._pads)
+        )
         rs._vitas_excludes = tuple(
             (f"gripper{i}_right_finger_joint1_tip", f"gripper{i}_right_finger_joint2_tip")
             for i in range(len(task.robots))

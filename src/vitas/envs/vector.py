@@ -130,7 +130,12 @@ class TaskEnvFn:
     """Picklable factory of one task environment (frame-stacked, via vitas.envs.wrappers)."""
 
     def __init__(self, task: str, frame_stack: int, seed: int | None, options: dict[str, Any]):
-        self.task, self.frame_stack, self.seed, self.options = task, frame_stack, seed, dict(options)
+        self.task, self.frame_stack, self.seed, self.options = (
+            task,
+            frame_stack,
+            seed,
+            dict(options),
+        )
 
     def __call__(self) -> gym.Env:
         from vitas.envs.wrappers import make_env

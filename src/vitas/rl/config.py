@@ -84,7 +84,7 @@ class TrainConfig:
     """samples per minibatch (one encoder forward + one optimizer step each)"""
     update_epochs: int = 2
     """passes over each rollout"""
-    learning_rate: float = 3e-4
+    learning_rate: float = 6e-4
     """Adam learning rate (encoders, auxiliary heads and actor-critic share one optimizer)"""
     anneal_lr: bool = False
     """linearly anneal the learning rate to 0 over total_steps"""
@@ -138,7 +138,10 @@ class TrainConfig:
     keep_checkpoints: int = 3
     """how many of the newest periodic checkpoints to keep (step 0 and final are kept too)"""
     eval_episodes: int = 20
-    """episodes of the final evaluation (deterministic policy); 0 to skip"""
+    """episodes of the final evaluation; 0 to skip"""
+    eval_deterministic: bool = False
+    """final evaluation (and `vitas eval`'s default) acts with the Gaussian's mean; False samples
+    the trained stochastic policy (as cleanrl's evaluation does)"""
     progress: bool = True
     """show a progress bar"""
 
@@ -176,19 +179,25 @@ class TrainConfig:
         need(math.isfinite(self.log_std_init), "log_std_init", "a finite float")
         need(
             len(self.hidden_sizes) >= 1 and all(h >= 1 for h in self.hidden_sizes),
-            "hidden_sizes", "one or more positive integers",
+            "hidden_sizes",
+            "one or more positive integers",
         )
         need(self.torch_threads >= 0, "torch_threads", "an integer >= 0")
-        need(self.max_train_minutes is None or self.max_train_minutes > 0, "max_train_minutes",
-             "None or > 0")
+        need(
+            self.max_train_minutes is None or self.max_train_minutes > 0,
+            "max_train_minutes",
+            "None or > 0",
+        )
         need(self.checkpoint_every >= 1, "checkpoint_every", "an integer >= 1")
         need(self.keep_checkpoints >= 1, "keep_checkpoints", "an integer >= 1")
         need(self.eval_episodes >= 0, "eval_episodes", "an integer >= 0")
         self.norm_obs_keys = tuple(self.norm_obs_keys)
         bad = [k for k in self.norm_obs_keys if k != "proprio"]
         if bad:
-            raise ValueError(f"norm_obs_keys={self.norm_obs_keys!r}: {bad} cannot be normalised; "
-                             "allowed: proprio (images and touch go to the method as they are)")
+            raise ValueError(
+                f"norm_obs_keys={self.norm_obs_keys!r}: {bad} cannot be normalised; "
+                "allowed: proprio (images and touch go to the method as they are)"
+            )
         self.env_options = tuple(self.env_options)
         self.method_options = tuple(self.method_options)
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
@@ -245,20 +254,58 @@ class TrainConfig:
 
 # The `paper` preset: the released ViTaS code's PPO (shared/notes/reference_implementations.md).
 _PAPER = dict(
-    num_envs=32, num_steps=128, minibatch_size=512, update_epochs=10, learning_rate=1e-4,
-    adam_eps=1e-5, gamma=0.99, gae_lambda=0.95, clip_coef=0.2, ent_coef=0.0, vf_coef=0.5,
-    max_grad_norm=0.5, total_steps=3_000_000, frame_stack=4, norm_reward=True, clip_vloss=True,
-    anneal_lr=False, vector="async", checkpoint_every=100_000, hidden_sizes=(256, 256),
-    log_std_init=0.0, norm_obs_keys=(), torch_threads=0, max_train_minutes=None,
+    num_envs=32,
+    num_steps=128,
+    minibatch_size=512,
+    update_epochs=10,
+    learning_rate=1e-4,
+    adam_eps=1e-5,
+    gamma=0.99,
+    gae_lambda=0.95,
+    clip_coef=0.2,
+    ent_coef=0.0,
+    vf_coef=0.5,
+    max_grad_norm=0.5,
+    total_steps=3_000_000,
+    frame_stack=4,
+    norm_reward=True,
+    clip_vloss=True,
+    anneal_lr=False,
+    vector="async",
+    checkpoint_every=100_000,
+    hidden_sizes=(256, 256),
+    log_std_init=0.0,
+    norm_obs_keys=(),
+    torch_threads=0,
+    max_train_minutes=None,
 )
 
 # The `cpu` preset: tuned for a 2-core CPU (see docs/training.md for the measured curve).
 _CPU = dict(
-    num_envs=8, num_steps=128, minibatch_size=256, update_epochs=2, learning_rate=3e-4,
-    adam_eps=1e-5, gamma=0.99, gae_lambda=0.95, clip_coef=0.2, ent_coef=0.0, vf_coef=0.5,
-    max_grad_norm=0.5, total_steps=150_000, frame_stack=4, norm_reward=True, clip_vloss=True,
-    anneal_lr=False, vector="sync", checkpoint_every=20_000, hidden_sizes=(256, 256),
-    torch_threads=1, log_std_init=-0.5, norm_obs_keys=("proprio",), max_train_minutes=13.5,
+    num_envs=8,
+    num_steps=128,
+    minibatch_size=256,
+    update_epochs=2,
+    learning_rate=6e-4,
+    adam_eps=1e-5,
+    gamma=0.99,
+    gae_lambda=0.95,
+    clip_coef=0.2,
+    ent_coef=0.0,
+    vf_coef=0.5,
+    max_grad_norm=0.5,
+    total_steps=150_000,
+    frame_stack=4,
+    norm_reward=True,
+    clip_vloss=True,
+    anneal_lr=False,
+    vector="sync",
+    checkpoint_every=20_000,
+    hidden_sizes=(256, 256),
+    torch_threads=1,
+    log_std_init=-0.5,
+    norm_obs_keys=("proprio",),
+    max_train_minutes=13.5,
 )
 
 PRESETS: dict[str, dict[str, Any]] = {"paper": _PAPER, "cpu": _CPU}
@@ -269,8 +316,11 @@ PRESETS: dict[str, dict[str, Any]] = {"paper": _PAPER, "cpu": _CPU}
 _SMALL = {"encoder_size": "small", "cvae_size": "small"}
 PRESET_METHOD_OPTIONS: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {},
-    "cpu": {"vitas*": _SMALL, "cnn": {"encoder_size": "small"},
-            **{b: {"size": "small"} for b in ("m3l", "vtt", "poe", "concat", "mvitac", "convitac")}},
+    "cpu": {
+        "vitas*": _SMALL,
+        "cnn": {"encoder_size": "small"},
+        **{b: {"size": "small"} for b in ("m3l", "vtt", "poe", "concat", "mvitac", "convitac")},
+    },
 }
 
 

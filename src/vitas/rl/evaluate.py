@@ -3,8 +3,9 @@
 Prints one JSON object: {"success_rate", "ci95": [lo, hi] (Wilson score interval),
 "mean_return", "std_return", "mean_length", "episodes", "checkpoint", "step", "task"}.
 
-The policy acts deterministically (the Gaussian's mean, clipped to [-1, 1]) unless
-``--stochastic``. Episodes are spread evenly over the evaluation environments and each
+The policy samples its Gaussian (``--stochastic``) or acts with its mean (``--deterministic``),
+clipped to [-1, 1]; the default is the run's ``eval_deterministic`` setting.
+Episodes are spread evenly over the evaluation environments and each
 environment counts only its first episodes, so short (e.g. successful) episodes are not
 over-represented. ``--video out.gif`` (or .mp4 when imageio-ffmpeg is installed) writes the
 camera frames of environment 0.
@@ -60,7 +61,9 @@ def load_agent(base: Path, device: torch.device) -> tuple[Method, ActorCritic, T
     tensors, meta = load_checkpoint(base, kind=CKPT_KIND)
     cfg = TrainConfig.from_dict(meta["config"])
     spec = ObsSpec(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["spec"].items()})
-    method, policy = build_agent(meta["method"], meta["method_kwargs"], spec, meta["action_dim"], cfg, device)
+    method, policy = build_agent(
+        meta["method"], meta["method_kwargs"], spec, meta["action_dim"], cfg, device
+    )
     meta["_obs_normalizer"] = _obs_normalizer(cfg, spec, meta)
     load_module_state(method, unprefixed("method", tensors), f"method {meta['method']!r}")
     load_module_state(policy, unprefixed("policy", tensors), "actor-critic")
@@ -79,9 +82,17 @@ def _obs_normalizer(cfg: TrainConfig, spec: ObsSpec, meta: dict):
 
 @torch.no_grad()
 def evaluate_policy(
-    method: Method, policy: ActorCritic, cfg: TrainConfig, episodes: int, seed: int,
-    device: torch.device, num_envs: int | None = None, deterministic: bool = True,
-    video: str | Path | None = None, vector: str = "sync", obs_norm: Any = None,
+    method: Method,
+    policy: ActorCritic,
+    cfg: TrainConfig,
+    episodes: int,
+    seed: int,
+    device: torch.device,
+    num_envs: int | None = None,
+    deterministic: bool = True,
+    video: str | Path | None = None,
+    vector: str = "sync",
+    obs_norm: Any = None,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``cfg.task``; returns the statistics (see module doc)."""
     from vitas.rl.train import obs_to_torch, wilson_interval
@@ -130,10 +141,16 @@ def evaluate_policy(
     k = int(np.sum(successes))
     lo, hi = wilson_interval(k, len(successes))
     result = {
-        "success_rate": k / len(successes), "ci95": [round(lo, 4), round(hi, 4)],
-        "mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)),
-        "mean_length": float(np.mean(lengths)), "episodes": len(successes), "successes": k,
-        "task": cfg.task, "deterministic": deterministic, "env_errors": env_errors,
+        "success_rate": k / len(successes),
+        "ci95": [round(lo, 4), round(hi, 4)],
+        "mean_return": float(np.mean(returns)),
+        "std_return": float(np.std(returns)),
+        "mean_length": float(np.mean(lengths)),
+        "episodes": len(successes),
+        "successes": k,
+        "task": cfg.task,
+        "deterministic": deterministic,
+        "env_errors": env_errors,
     }
     if video is not None and frames:
         result["video"] = str(write_video(video, frames))
@@ -157,15 +174,35 @@ def write_video(path: str | Path, frames: list[np.ndarray], fps: int = 20) -> Pa
 
 
 def evaluate_checkpoint(
-    path: str | Path, episodes: int = 20, seed: int = 10_000, device: str = "auto",
-    video: str | Path | None = None, deterministic: bool = True, num_envs: int | None = None,
+    path: str | Path,
+    episodes: int = 20,
+    seed: int = 10_000,
+    device: str = "auto",
+    video: str | Path | None = None,
+    deterministic: bool | None = None,
+    num_envs: int | None = None,
 ) -> dict[str, Any]:
-    """Evaluate a run folder or checkpoint; returns the statistics plus checkpoint and step."""
+    """Evaluate a run folder or checkpoint; returns the statistics plus checkpoint and step.
+
+    ``deterministic=None`` uses the run's ``eval_deterministic`` setting.
+    """
     base = resolve_checkpoint(path)
     dev = pick_device(device)
     method, policy, cfg, meta = load_agent(base, dev)
-    res = evaluate_policy(method, policy, cfg, episodes, seed, dev, num_envs, deterministic, video,
-                          obs_norm=meta.pop("_obs_normalizer"))
+    if deterministic is None:
+        deterministic = cfg.eval_deterministic
+    res = evaluate_policy(
+        method,
+        policy,
+        cfg,
+        episodes,
+        seed,
+        dev,
+        num_envs,
+        deterministic,
+        video,
+        obs_norm=meta.pop("_obs_normalizer"),
+    )
     res["checkpoint"] = str(base) + ".json"
     res["step"] = int(meta["counters"]["global_step"])
     return res
@@ -179,11 +216,31 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=10_000, help="environment seed (default 10000)")
     p.add_argument("--device", default="auto", help="torch device (default auto)")
     p.add_argument("--num-envs", type=int, default=None, help="parallel eval environments")
-    p.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument(
+        "--stochastic",
+        dest="deterministic",
+        action="store_false",
+        default=None,
+        help="sample actions from the Gaussian policy",
+    )
+    mode.add_argument(
+        "--deterministic",
+        dest="deterministic",
+        action="store_true",
+        help="act with the Gaussian's mean",
+    )
     args = p.parse_args(argv)
     try:
-        res = evaluate_checkpoint(args.path, args.episodes, args.seed, args.device, args.video,
-                                  not args.stochastic, args.num_envs)
+        res = evaluate_checkpoint(
+            args.path,
+            args.episodes,
+            args.seed,
+            args.device,
+            args.video,
+            args.deterministic,
+            args.num_envs,
+        )
     except (ValueError, CheckpointError) as e:
         print(f"vitas eval: error: {e}", file=sys.stderr)
         return 2

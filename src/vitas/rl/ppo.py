@@ -60,7 +60,10 @@ class ActorCritic(nn.Module):
     """Actor and critic MLPs (Tanh) on method features [B, feature_dim]; Gaussian policy."""
 
     def __init__(
-        self, feature_dim: int, action_dim: int, hidden_sizes: tuple[int, ...] = (256, 256),
+        self,
+        feature_dim: int,
+        action_dim: int,
+        hidden_sizes: tuple[int, ...] = (256, 256),
         log_std_init: float = 0.0,
     ) -> None:
         super().__init__()
@@ -94,8 +97,13 @@ def clip_action(action: np.ndarray) -> np.ndarray:
 # GAE
 # ---------------------------------------------------------------------------------------------
 def compute_gae(
-    rewards: Tensor, values: Tensor, starts: Tensor, next_value: Tensor, next_start: Tensor,
-    gamma: float, gae_lambda: float,
+    rewards: Tensor,
+    values: Tensor,
+    starts: Tensor,
+    next_value: Tensor,
+    next_start: Tensor,
+    gamma: float,
+    gae_lambda: float,
 ) -> tuple[Tensor, Tensor]:
     """Generalised advantage estimation (Schulman et al. 2016); returns (advantages, returns).
 
@@ -149,13 +157,19 @@ class RewardNormalizer:
         return out.astype(np.float32)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"returns": self.returns.tolist(), "mean": self.mean, "var": self.var,
-                "count": self.count, "gamma": self.gamma}
+        return {
+            "returns": self.returns.tolist(),
+            "mean": self.mean,
+            "var": self.var,
+            "count": self.count,
+            "gamma": self.gamma,
+        }
 
     def load_state_dict(self, s: dict[str, Any]) -> None:
         if len(s["returns"]) != len(self.returns):
             raise ValueError(
-                f"reward normaliser state has {len(s['returns'])} envs, this run {len(self.returns)}"
+                f"reward normaliser state has {len(s['returns'])} envs, "
+                f"this run {len(self.returns)}"
             )
         self.returns = np.asarray(s["returns"], np.float64)
         self.mean, self.var, self.count = float(s["mean"]), float(s["var"]), float(s["count"])
@@ -170,8 +184,9 @@ class ObsNormalizer:
     and evaluation uses the saved statistics without updating them.
     """
 
-    def __init__(self, keys: tuple[str, ...], dims: dict[str, int], clip: float = 10.0,
-                 eps: float = 1e-8) -> None:
+    def __init__(
+        self, keys: tuple[str, ...], dims: dict[str, int], clip: float = 10.0, eps: float = 1e-8
+    ) -> None:
         self.keys = tuple(k for k in keys if k in dims)
         self.clip, self.eps = clip, eps
         self.stats = {k: [np.zeros(dims[k]), np.ones(dims[k]), 1e-4] for k in self.keys}
@@ -195,14 +210,21 @@ class ObsNormalizer:
         return out
 
     def state_dict(self) -> dict[str, Any]:
-        return {"keys": list(self.keys), "clip": self.clip,
-                "stats": {k: [m.tolist(), v.tolist(), c] for k, (m, v, c) in self.stats.items()}}
+        return {
+            "keys": list(self.keys),
+            "clip": self.clip,
+            "stats": {k: [m.tolist(), v.tolist(), c] for k, (m, v, c) in self.stats.items()},
+        }
 
     def load_state_dict(self, s: dict[str, Any]) -> None:
         if list(s["keys"]) != list(self.keys):
-            raise ValueError(f"observation normaliser keys {s['keys']} differ from {list(self.keys)}")
+            raise ValueError(
+                f"observation normaliser keys {s['keys']} differ from {list(self.keys)}"
+            )
         self.clip = float(s["clip"])
-        self.stats = {k: [np.asarray(m), np.asarray(v), float(c)] for k, (m, v, c) in s["stats"].items()}
+        self.stats = {
+            k: [np.asarray(m), np.asarray(v), float(c)] for k, (m, v, c) in s["stats"].items()
+        }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -264,8 +286,14 @@ def _check_finite(name: str, value: Tensor, update_index: int) -> None:
 
 
 def ppo_update(
-    method: Method, policy: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Rollout,
-    hp: PPOHyper, update_index: int, device: torch.device, generator: torch.Generator | None = None,
+    method: Method,
+    policy: ActorCritic,
+    optimizer: torch.optim.Optimizer,
+    rollout: Rollout,
+    hp: PPOHyper,
+    update_index: int,
+    device: torch.device,
+    generator: torch.Generator | None = None,
     on_minibatch: Callable[[int], None] | None = None,
 ) -> tuple[dict[str, float], int]:
     """Run ``hp.update_epochs`` epochs of minibatch updates over ``rollout``.
@@ -285,7 +313,8 @@ def ppo_update(
     # policy head's PPO step; the released code reaches the same effect with separate optimizers.
     groups = (
         [list(method.parameters()) + list(policy.parameters())]
-        if hp.grad_clip == "global" else [list(method.parameters()), list(policy.parameters())]
+        if hp.grad_clip == "global"
+        else [list(method.parameters()), list(policy.parameters())]
     )
     n, mb = rollout.size, hp.minibatch_size
     sums: dict[str, float] = {}
@@ -339,7 +368,9 @@ def ppo_update(
             terms.update(out.losses)
             for name, val in terms.items():
                 _check_finite(name, val, update_index)
-            loss = policy_loss - hp.ent_coef * entropy + hp.vf_coef * value_loss + out.total_aux_loss
+            loss = (
+                policy_loss - hp.ent_coef * entropy + hp.vf_coef * value_loss + out.total_aux_loss
+            )
 
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -348,11 +379,16 @@ def ppo_update(
             _check_finite("grad_norm", grad_norm, update_index)
             optimizer.step()
 
-            logged = {**{k: float(v.detach()) for k, v in terms.items()},
-                      **{k: float(v.detach()) for k, v in out.metrics.items()},
-                      "total_loss": float(loss.detach()), "approx_kl": float(approx_kl),
-                      "old_approx_kl": float(old_approx_kl), "grad_norm": float(grad_norm),
-                      "grad_norm_heads": float(norms[-1]), "log_std": float(policy.actor_logstd.detach().mean())}
+            logged = {
+                **{k: float(v.detach()) for k, v in terms.items()},
+                **{k: float(v.detach()) for k, v in out.metrics.items()},
+                "total_loss": float(loss.detach()),
+                "approx_kl": float(approx_kl),
+                "old_approx_kl": float(old_approx_kl),
+                "grad_norm": float(grad_norm),
+                "grad_norm_heads": float(norms[-1]),
+                "log_std": float(policy.actor_logstd.detach().mean()),
+            }
             for k, v in logged.items():
                 sums[k] = sums.get(k, 0.0) + v
             count += 1
@@ -364,7 +400,9 @@ def ppo_update(
     stats["clipfrac"] = float(np.mean(clipfracs)) if clipfracs else 0.0
     var_y = float(rollout.returns.var())
     stats["explained_variance"] = (
-        float("nan") if var_y == 0 else 1.0 - float((rollout.returns - rollout.values).var()) / var_y
+        float("nan")
+        if var_y == 0
+        else 1.0 - float((rollout.returns - rollout.values).var()) / var_y
     )
     stats["minibatch_updates"] = float(count)
     return stats, update_index

@@ -87,7 +87,10 @@ def parse_config(argv: list[str]) -> TrainConfig:
     if known.preset not in PRESET_NAMES:
         raise ValueError(f"preset={known.preset!r} is unknown; allowed: {' | '.join(PRESET_NAMES)}")
     return tyro.cli(
-        TrainConfig, default=preset_config(known.preset), args=argv, prog="vitas train",
+        TrainConfig,
+        default=preset_config(known.preset),
+        args=argv,
+        prog="vitas train",
         description="Train a policy with PPO (ViTaS by default). `--preset paper|cpu` sets the "
         "defaults shown below; `vitas train --resume RUN_DIR [--total-steps N]` continues a run.",
     )
@@ -136,8 +139,12 @@ def _has_attr(envs: Any, name: str) -> bool:
 
 
 def build_agent(
-    method_name: str, method_kwargs: dict[str, Any], spec: ObsSpec, action_dim: int,
-    cfg: TrainConfig, device: torch.device,
+    method_name: str,
+    method_kwargs: dict[str, Any],
+    spec: ObsSpec,
+    action_dim: int,
+    cfg: TrainConfig,
+    device: torch.device,
 ) -> tuple[Method, ActorCritic]:
     """The method (encoders + auxiliary losses) and the actor-critic heads on its features."""
     method = build_method(method_name, spec, **method_kwargs).to(device)
@@ -197,10 +204,16 @@ class Trainer:
         self.reward_norm = RewardNormalizer(cfg.num_envs, cfg.gamma)
         self.obs_norm = make_obs_normalizer(cfg, self.envs.single_observation_space)
         self.hp = PPOHyper(
-            update_epochs=cfg.update_epochs, minibatch_size=cfg.minibatch_size,
-            clip_coef=cfg.clip_coef, vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef,
-            clip_vloss=cfg.clip_vloss, norm_adv=cfg.norm_adv, max_grad_norm=cfg.max_grad_norm,
-            target_kl=cfg.target_kl, grad_clip=cfg.grad_clip,
+            update_epochs=cfg.update_epochs,
+            minibatch_size=cfg.minibatch_size,
+            clip_coef=cfg.clip_coef,
+            vf_coef=cfg.vf_coef,
+            ent_coef=cfg.ent_coef,
+            clip_vloss=cfg.clip_vloss,
+            norm_adv=cfg.norm_adv,
+            max_grad_norm=cfg.max_grad_norm,
+            target_kl=cfg.target_kl,
+            grad_clip=cfg.grad_clip,
         )
         n = cfg.num_envs
         self.global_step = 0
@@ -231,8 +244,10 @@ class Trainer:
 
     # --- checkpoints -----------------------------------------------------------------------
     def state(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-        tensors = {**prefixed("method", self.method.state_dict()),
-                   **prefixed("policy", self.policy.state_dict())}
+        tensors = {
+            **prefixed("method", self.method.state_dict()),
+            **prefixed("policy", self.policy.state_dict()),
+        }
         opt_t, opt_js = optimizer_state(self.optimizer)
         rng_t, rng_js = rng_state()
         tensors.update(opt_t)
@@ -245,9 +260,14 @@ class Trainer:
             "method_config": self.method.config_dict(),
             "spec": asdict(self.spec),
             "action_dim": self.action_dim,
-            "counters": {"global_step": self.global_step, "iteration": self.iteration,
-                         "update_index": self.update_index, "env_errors": self.env_errors,
-                         "episodes": self.episodes, "episode_id": self.episode_id.tolist()},
+            "counters": {
+                "global_step": self.global_step,
+                "iteration": self.iteration,
+                "update_index": self.update_index,
+                "env_errors": self.env_errors,
+                "episodes": self.episodes,
+                "episode_id": self.episode_id.tolist(),
+            },
             "recent_episodes": list(self.recent),
             "reward_normalizer": self.reward_norm.state_dict(),
             "obs_normalizer": self.obs_norm.state_dict(),
@@ -310,15 +330,24 @@ class Trainer:
         ep_ret = np.zeros(N, np.float64)
         ep_len = np.zeros(N, np.int64)
         t_session, steps_session = time.time(), 0
-        bar = tqdm(total=cfg.total_steps, initial=self.global_step, unit="step",
-                   disable=not cfg.progress, dynamic_ncols=True, smoothing=0.1)
+        bar = tqdm(
+            total=cfg.total_steps,
+            initial=self.global_step,
+            unit="step",
+            disable=not cfg.progress,
+            dynamic_ncols=True,
+            smoothing=0.1,
+        )
         try:
             deadline = (t_session + 60 * cfg.max_train_minutes) if cfg.max_train_minutes else None
             last_iter_s = 0.0  # stop when the next iteration would end past the deadline
             while self.global_step < cfg.total_steps:
                 if deadline is not None and time.time() + last_iter_s >= deadline:
-                    print(f"\nmax_train_minutes={cfg.max_train_minutes} reached at step "
-                          f"{self.global_step} of {cfg.total_steps}", file=sys.stderr)
+                    print(
+                        f"\nmax_train_minutes={cfg.max_train_minutes} reached at step "
+                        f"{self.global_step} of {cfg.total_steps}",
+                        file=sys.stderr,
+                    )
                     break
                 if cfg.anneal_lr:
                     frac = 1.0 - self.iteration / cfg.num_updates
@@ -337,8 +366,14 @@ class Trainer:
                     with torch.no_grad():
                         feats = self.method.encode(obs_to_torch(obs, self.device))
                         action, logp, value = self.policy.act(feats)
-                    self.buf_act[t], self.buf_logp[t], self.buf_val[t] = action.cpu(), logp.cpu(), value.cpu()
-                    obs, reward, term, trunc, infos = self.envs.step(clip_action(action.cpu().numpy()))
+                    self.buf_act[t], self.buf_logp[t], self.buf_val[t] = (
+                        action.cpu(),
+                        logp.cpu(),
+                        value.cpu(),
+                    )
+                    obs, reward, term, trunc, infos = self.envs.step(
+                        clip_action(action.cpu().numpy())
+                    )
                     self.obs_norm.update(obs)
                     obs = self.obs_norm(obs)
                     self.global_step += N
@@ -353,15 +388,23 @@ class Trainer:
                     ep_len += 1
                     for i in np.flatnonzero(done):
                         if not err_env[i]:
-                            self.recent.append((float(ep_ret[i]), float(success[i]), int(ep_len[i])))
+                            self.recent.append(
+                                (float(ep_ret[i]), float(success[i]), int(ep_len[i]))
+                            )
                             self.episodes += 1
-                    r = self.reward_norm(reward, done) if cfg.norm_reward else reward.astype(np.float32)
+                    r = (
+                        self.reward_norm(reward, done)
+                        if cfg.norm_reward
+                        else reward.astype(np.float32)
+                    )
                     # bootstrap time-limit truncations from V(final_obs) (not env errors)
                     boot = np.flatnonzero(trunc & ~term & ~err_env)
                     if len(boot):
                         fin = self.obs_norm(_stack_final_obs(infos, boot))
                         with torch.no_grad():
-                            fv = self.policy.value(self.method.encode(obs_to_torch(fin, self.device)))
+                            fv = self.policy.value(
+                                self.method.encode(obs_to_torch(fin, self.device))
+                            )
                         r = r.copy()
                         r[boot] += cfg.gamma * fv.cpu().numpy()
                     self.buf_rew[t] = torch.from_numpy(np.asarray(r, np.float32))
@@ -371,40 +414,63 @@ class Trainer:
                     self.episode_id[done] += 1
                     bar.update(N)
                 with torch.no_grad():
-                    next_value = self.policy.value(self.method.encode(obs_to_torch(obs, self.device))).cpu()
+                    next_value = self.policy.value(
+                        self.method.encode(obs_to_torch(obs, self.device))
+                    ).cpu()
                 adv, ret = compute_gae(
-                    self.buf_rew, self.buf_val, self.buf_start, next_value,
-                    torch.from_numpy(next_start.astype(np.float32)), cfg.gamma, cfg.gae_lambda,
+                    self.buf_rew,
+                    self.buf_val,
+                    self.buf_start,
+                    next_value,
+                    torch.from_numpy(next_start.astype(np.float32)),
+                    cfg.gamma,
+                    cfg.gae_lambda,
                 )
                 t1 = time.time()
                 # ---------------- update ---------------------------------------------------
-                flat = lambda x: x.reshape(-1, *x.shape[2:])
                 rollout = Rollout(
-                    obs={k: flat(v) for k, v in self.buf_obs.items()}, actions=flat(self.buf_act),
-                    logprobs=flat(self.buf_logp), values=flat(self.buf_val), advantages=flat(adv),
-                    returns=flat(ret), env_index=flat(self.buf_env), time_step=flat(self.buf_tstep),
-                    episode_id=flat(self.buf_epid),
+                    obs={k: _flat(v) for k, v in self.buf_obs.items()},
+                    actions=_flat(self.buf_act),
+                    logprobs=_flat(self.buf_logp),
+                    values=_flat(self.buf_val),
+                    advantages=_flat(adv),
+                    returns=_flat(ret),
+                    env_index=_flat(self.buf_env),
+                    time_step=_flat(self.buf_tstep),
+                    episode_id=_flat(self.buf_epid),
                 )
                 stats, self.update_index = ppo_update(
-                    self.method, self.policy, self.optimizer, rollout, self.hp, self.update_index,
-                    self.device, self.perm_gen,
+                    self.method,
+                    self.policy,
+                    self.optimizer,
+                    rollout,
+                    self.hp,
+                    self.update_index,
+                    self.device,
+                    self.perm_gen,
                 )
                 self.iteration += 1
                 t2 = time.time()
                 last_iter_s = t2 - t0
-                record = self._record(stats, steps_session / max(time.time() - t_session, 1e-9),
-                                      t1 - t0, t2 - t1)
+                record = self._record(
+                    stats, steps_session / max(time.time() - t_session, 1e-9), t1 - t0, t2 - t1
+                )
                 metrics.append(record)
                 log_scalars(writer, record, self.global_step)
-                post = {"sps": f"{record['sps']:.0f}", "success": _fmt(record["charts/success_rate"]),
-                        "ret": _fmt(record["charts/episodic_return"], 1)}
+                post = {
+                    "sps": f"{record['sps']:.0f}",
+                    "success": _fmt(record["charts/success_rate"]),
+                    "ret": _fmt(record["charts/episodic_return"], 1),
+                }
                 if deadline is not None:  # the bar's ETA is for total_steps; this is the time cap
                     left = max(0.0, deadline - time.time())
                     post["stop_in"] = f"{int(left // 60)}:{int(left % 60):02d}"
                 bar.set_postfix(post)
                 if self.global_step >= next_ckpt and self.global_step < cfg.total_steps:
                     last_ckpt = self.save(ckpt_dir)
-                    next_ckpt = (self.global_step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+                    next_ckpt = (
+                        self.global_step // cfg.checkpoint_every + 1
+                    ) * cfg.checkpoint_every
             last_ckpt = self.save(ckpt_dir, final=True)
         except NonFiniteLossError as e:
             raise TrainingStopped(
@@ -418,8 +484,12 @@ class Trainer:
         return {"checkpoint": last_ckpt}
 
     def _record(self, stats: dict[str, float], sps: float, t_roll: float, t_upd: float) -> dict:
-        rec: dict[str, Any] = {"step": self.global_step, "iteration": self.iteration,
-                               "update_index": self.update_index, "sps": sps}
+        rec: dict[str, Any] = {
+            "step": self.global_step,
+            "iteration": self.iteration,
+            "update_index": self.update_index,
+            "sps": sps,
+        }
         rec.update({f"losses/{k}": v for k, v in stats.items()})
         if self.recent:
             arr = np.asarray(self.recent, np.float64)
@@ -441,6 +511,11 @@ class Trainer:
 
 class TrainingStopped(RuntimeError):
     """Training stopped on purpose (e.g. a non-finite loss); the message says why."""
+
+
+def _flat(x: torch.Tensor) -> torch.Tensor:
+    """[T, N, ...] -> [T * N, ...] (sample index = t * N + n)."""
+    return x.reshape(-1, *x.shape[2:])
 
 
 def _fmt(x: float | None, nd: int = 2) -> str:
@@ -474,9 +549,14 @@ def run_training(cfg: TrainConfig, resume_dir: Path | None = None) -> int:
     trainer = Trainer(cfg, device)  # validates task / method / options before touching disk
     try:
         if resume_dir is None:
-            run_dir = Path(cfg.run_dir) if cfg.run_dir else default_run_dir(
-                cfg.runs_root, cfg.task, cfg.method, cfg.seed)
-            run = RunFolder.create(run_dir, {**cfg.to_dict(), "method_kwargs": trainer.method_kwargs})
+            run_dir = (
+                Path(cfg.run_dir)
+                if cfg.run_dir
+                else default_run_dir(cfg.runs_root, cfg.task, cfg.method, cfg.seed)
+            )
+            run = RunFolder.create(
+                run_dir, {**cfg.to_dict(), "method_kwargs": trainer.method_kwargs}
+            )
             ckpt_dir = run.checkpoints_dir
         else:
             run = RunFolder.open(resume_dir)
@@ -486,17 +566,25 @@ def run_training(cfg: TrainConfig, resume_dir: Path | None = None) -> int:
                 raise CheckpointError(f"no valid checkpoint in {ckpt_dir} to resume from")
             trainer.load(base)
             dropped = run.metrics.truncate_after(trainer.global_step)
-            print(f"resuming {run.path} from {base.name} (step {trainer.global_step}, "
-                  f"minibatch update {trainer.update_index}; dropped {dropped} metric records "
-                  "written after it)", file=sys.stderr)
+            print(
+                f"resuming {run.path} from {base.name} (step {trainer.global_step}, "
+                f"minibatch update {trainer.update_index}; dropped {dropped} metric records "
+                "written after it)",
+                file=sys.stderr,
+            )
             if trainer.global_step >= cfg.total_steps:
-                print(f"run already complete ({trainer.global_step} >= total_steps "
-                      f"{cfg.total_steps}); pass --total-steps to extend it", file=sys.stderr)
+                print(
+                    f"run already complete ({trainer.global_step} >= total_steps "
+                    f"{cfg.total_steps}); pass --total-steps to extend it",
+                    file=sys.stderr,
+                )
         n_params = sum(p.numel() for p in trainer.method.parameters())
-        print(f"training {cfg.method} ({n_params / 1e6:.2f}M params) on {cfg.task} with PPO "
-              f"[{cfg.preset} preset: {cfg.num_envs} envs x {cfg.num_steps} steps, minibatch "
-              f"{cfg.minibatch_size}, {cfg.update_epochs} epochs] on {device} -> {run.path}",
-              file=sys.stderr)
+        print(
+            f"training {cfg.method} ({n_params / 1e6:.2f}M params) on {cfg.task} with PPO "
+            f"[{cfg.preset} preset: {cfg.num_envs} envs x {cfg.num_steps} steps, minibatch "
+            f"{cfg.minibatch_size}, {cfg.update_epochs} epochs] on {device} -> {run.path}",
+            file=sys.stderr,
+        )
         t0 = time.time()
         try:
             result = trainer.train(run, ckpt_dir)
@@ -508,19 +596,31 @@ def run_training(cfg: TrainConfig, resume_dir: Path | None = None) -> int:
     finally:
         trainer.close()
 
-    summary: dict[str, Any] = {"run_dir": str(run.path), "curve": str(run.curve_path),
-                               "checkpoint": str(result["checkpoint"]) + ".json",
-                               "steps": trainer.global_step, "train_wall_s": round(wall, 1)}
+    summary: dict[str, Any] = {
+        "run_dir": str(run.path),
+        "curve": str(run.curve_path),
+        "checkpoint": str(result["checkpoint"]) + ".json",
+        "steps": trainer.global_step,
+        "train_wall_s": round(wall, 1),
+    }
     if cfg.eval_episodes > 0:
         from vitas.rl.evaluate import evaluate_checkpoint
 
-        ev = evaluate_checkpoint(result["checkpoint"], episodes=cfg.eval_episodes,
-                                 seed=cfg.seed + 1_000_000, device=cfg.device)
+        ev = evaluate_checkpoint(
+            result["checkpoint"],
+            episodes=cfg.eval_episodes,
+            seed=cfg.seed + 1_000_000,
+            device=cfg.device,
+            deterministic=cfg.eval_deterministic,
+        )
         (run.path / "eval.json").write_text(json.dumps(ev, indent=2))
         summary["eval"] = ev
     print(json.dumps(summary, indent=2))
-    print(f"\nrun folder: {run.path}\ncurve:      {run.curve_path}\ncheckpoint: "
-          f"{result['checkpoint']}.json (+ .safetensors)", file=sys.stderr)
+    print(
+        f"\nrun folder: {run.path}\ncurve:      {run.curve_path}\ncheckpoint: "
+        f"{result['checkpoint']}.json (+ .safetensors)",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -552,8 +652,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vitas train: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("vitas train: interrupted; `vitas train --resume RUN_DIR` continues from the last "
-              "checkpoint", file=sys.stderr)
+        print(
+            "vitas train: interrupted; `vitas train --resume RUN_DIR` continues from the last "
+            "checkpoint",
+            file=sys.stderr,
+        )
         return 130
 
 
