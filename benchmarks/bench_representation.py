@@ -34,6 +34,20 @@ def timed(fn, repeats: int) -> float:
     return statistics.median(out) * 1000
 
 
+def timed_interleaved(fns: dict, repeats: int) -> dict[str, float]:
+    """Median ms of each fn; all are warmed up first and timed in turn, so allocator warm-up
+    and load drift do not favour one of them."""
+    for fn in fns.values():
+        fn()
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(v) * 1000 for name, v in times.items()}
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--batch", type=int, default=512)
@@ -71,14 +85,15 @@ def main() -> None:
         (out.features.mean() + out.total_aux_loss).backward()
 
     k, tau = rep.config.k, rep.config.tau
-    res = {
-        "encoders": timed(encoders, a.repeats),
-        "infonce": timed(with_loss(lambda v, t: info_nce(v.detach(), t, tau)), a.repeats),
-        "soft_fusion": timed(
-            with_loss(lambda v, t: soft_fusion_contrastive(v.detach(), t, v.detach(), k, tau)), a.repeats
-        ),
-        "full": timed(full, a.repeats),
-    }
+    res = timed_interleaved(
+        {
+            "encoders": encoders,
+            "infonce": with_loss(lambda v, t: info_nce(v.detach(), t, tau)),
+            "soft_fusion": with_loss(lambda v, t: soft_fusion_contrastive(v.detach(), t, v.detach(), k, tau)),
+            "full": full,
+        },
+        a.repeats,
+    )
     e1 = torch.randn(b, 128, requires_grad=True)
     e2 = torch.randn(b, 128, requires_grad=True)
     loss_only = {

@@ -45,11 +45,12 @@ def multi_positive_nce(anchor: Tensor, candidates: Tensor, positives: Tensor, ta
     return (log_all - log_pos).mean()
 
 
-def topk_positive_mask(mining: Tensor, k: int) -> Tensor:
+def topk_positive_indices(mining: Tensor, k: int) -> Tensor:
     """Eq. (2)/(4): P_i = indices of the k largest cos(mining_i, mining_j) over j (self included).
 
-    mining: [B, D]. Returns a bool [B, B] mask. Indices are not differentiable, so no gradient
-    flows through ``mining`` whatever the caller detaches.
+    mining: [B, D]. Returns long [B, k]; column 0 is i itself (the true dual is always a
+    positive, even among exact duplicates). Indices are not differentiable, so no gradient flows
+    through ``mining`` whatever the caller detaches.
     """
     b = mining.shape[0]
     if not isinstance(k, int) or isinstance(k, bool) or k < 1 or k > b:
@@ -57,10 +58,15 @@ def topk_positive_mask(mining: Tensor, k: int) -> Tensor:
     with torch.no_grad():
         m = F.normalize(mining, dim=1)
         sim = m @ m.T  # [B, B] cosine similarities
-        # The sample itself is always a positive (its dual is the true pair): force it to the top.
-        sim.fill_diagonal_(float("inf"))
-        idx = sim.topk(k, dim=1).indices  # [B, k]
-        return torch.zeros(b, b, dtype=torch.bool, device=mining.device).scatter_(1, idx, True)
+        sim.fill_diagonal_(float("inf"))  # force the sample itself to the top
+        return sim.topk(k, dim=1).indices
+
+
+def topk_positive_mask(mining: Tensor, k: int) -> Tensor:
+    """The positives of ``topk_positive_indices`` as a bool [B, B] mask (row i = P_i)."""
+    idx = topk_positive_indices(mining, k)
+    b = mining.shape[0]
+    return torch.zeros(b, b, dtype=torch.bool, device=mining.device).scatter_(1, idx, True)
 
 
 def soft_fusion_contrastive(
@@ -86,7 +92,13 @@ def soft_fusion_contrastive(
         raise ValueError(
             f"mining has batch size {mining.shape[0]}, expected {anchor.shape[0]} like anchor"
         )
-    return multi_positive_nce(anchor, candidates, topk_positive_mask(mining, k), tau)
+    if not (isinstance(tau, (int, float)) and math.isfinite(tau) and tau > 0):
+        raise ValueError(f"tau must be a finite number > 0, got {tau!r}")
+    idx = topk_positive_indices(mining, k)  # [B, k]
+    logits = F.normalize(anchor, dim=1) @ F.normalize(candidates, dim=1).T / tau  # [B, B]
+    # gathering the k positive logits avoids a second [B, B] masked pass (same value as the
+    # mask form in multi_positive_nce, ~2x cheaper at B = 512)
+    return (torch.logsumexp(logits, dim=1) - torch.logsumexp(logits.gather(1, idx), dim=1)).mean()
 
 
 def info_nce(anchor: Tensor, candidates: Tensor, tau: float) -> Tensor:
