@@ -565,6 +565,10 @@ def run_training(cfg: TrainConfig, resume_dir: Path | None = None) -> int:
             if base is None:
                 raise CheckpointError(f"no valid checkpoint in {ckpt_dir} to resume from")
             trainer.load(base)
+            saved = run.read_config()
+            if saved.get("total_steps") != cfg.total_steps:  # --total-steps changed the target
+                new = {**saved, "total_steps": cfg.total_steps}
+                atomic_write_text(run.config_path, json.dumps(new, indent=2))
             dropped = run.metrics.truncate_after(trainer.global_step)
             print(
                 f"resuming {run.path} from {base.name} (step {trainer.global_step}, "
@@ -642,10 +646,6 @@ def main(argv: list[str] | None = None) -> int:
             if args.eval_episodes is not None:
                 cfg_d["eval_episodes"] = args.eval_episodes
             cfg = TrainConfig.from_dict(cfg_d)
-            if args.total_steps is not None and args.total_steps != saved.get("total_steps"):
-                # the run's target changed: config.json records the current one
-                new = {**run.read_config(), "total_steps": args.total_steps}
-                atomic_write_text(run.config_path, json.dumps(new, indent=2))
             return run_training(cfg, resume_dir=Path(args.resume))
         return run_training(parse_config(argv))
     except (ValueError, CheckpointError) as e:
