@@ -1,6 +1,6 @@
 """Diffusion Policy benchmarks: training updates/s per encoder, inference latency per chunk.
 
-  python benchmarks/bench_il.py                     # default networks, CPU, 1 thread (figures: docs/_bench_il.md)
+  python benchmarks/bench_il.py                     # default networks, CPU, 1 thread (figures: docs/benchmarks.md)
   python benchmarks/bench_il.py --threads 1 --batch 64 --train-iters 5 --repeats 10
 
 Inputs are synthetic tensors with the task shapes (64x64 cameras, 2 tactile pads of 3x32x32,

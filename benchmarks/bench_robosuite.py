@@ -15,7 +15,7 @@ and the ratio ours / rs-cam.
 Usage:
   MUJOCO_GL=egl OMP_NUM_THREADS=1 python benchmarks/bench_robosuite.py [--steps 50]
       [--repeats 3] [--image-size 64] [--tasks lift,door,...]
-Prints a Markdown table (the one in docs/_bench_robosuite.md).
+Prints a Markdown table (the one in docs/benchmarks.md).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
-"""PPO training benchmarks on the default task (insertion-easy), figures for docs/_bench_train.md.
+"""PPO training benchmarks on the default task (insertion-easy), figures for docs/benchmarks.md.
 
   python benchmarks/bench_train.py                       # everything, ~5-10 min on 2 loaded cores
   python benchmarks/bench_train.py --only update,flops   # a subset
-  python benchmarks/bench_train.py --markdown docs/_bench_train.md
+  python benchmarks/bench_train.py --markdown /tmp/bench_train.md   (figures go into docs/benchmarks.md)
 
 Sections (each prints a table row; --markdown writes them all with the command line):
   raw      vectorised env steps/s with random actions (sync, cpu preset's num_envs)

@@ -238,7 +238,7 @@ def test_tactile_layout_known_answer():
         env.data.sensordata[env._touch_adr] = values
         canvas = env.tactile()
         by_name = dict(zip(env.touch_sensor_names, values))
-        # Cells from the table in docs/_envs_hand.md (row, col), channel 0.
+        # Cells from the table in docs/envs.md (Shadow-hand section) (row, col), channel 0.
         expected = {
             "robot0:TS_fftip_tip": (5, 21),
             "robot0:TS_thtip_back_left": (7, 27),

@@ -10,7 +10,7 @@ wrapped into the vitas observation contract (``vitas.envs``):
                                  (the transparent goal object and all sensor sites are not drawn)
   tactile  float32 [3, 32, 32]   the 92 touch readings pasted as 17 small 3x3x3 blocks (palm, every
                                  phalanx, little-finger metacarpal) into a zero 32x32x3 canvas,
-                                 symlog-processed; layout: ``TACTILE_BLOCKS`` / docs/_envs_hand.md
+                                 symlog-processed; layout: ``TACTILE_BLOCKS`` / docs/envs.md (Shadow-hand section)
   proprio  float32 [48] / [49]   24 hand joint positions + 24 joint velocities
                                  (+ the goal angle in radians for ``pen-rotate-random``)
 
@@ -48,7 +48,7 @@ from vitas.envs.registry import register_task
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 # ---------------------------------------------------------------------------------------------
-# Tactile canvas layout (documented in docs/_envs_hand.md).
+# Tactile canvas layout (documented in docs/envs.md (Shadow-hand section)).
 # Every touched body gets one 3x3x3 block: channel 0 = normal force (the touch sensors' reading),
 # channels 1-2 = shear x / y, always zero here (MuJoCo's `touch` sensor measures no shear).
 # TACTILE_BLOCKS: body -> (top row, left column) of its 3x3 block in the 32x32 canvas. The canvas

@@ -26,7 +26,7 @@ translation / 0.5 rad of axis-angle rotation per control step at 20 Hz), per arm
   lift / lift-cap / lift-can / stack / assembly: 7;  dual-arm-lift: 14 (robot0 then robot1);
   door: 6 (gripper held closed by the environment);  wipe: 6 (the wiping tool has no gripper dof).
 
-Speed on a software renderer (docs/_bench_robosuite.md): our own ``mujoco.Renderer`` (robosuite's
+Speed on a software renderer (docs/benchmarks.md): our own ``mujoco.Renderer`` (robosuite's
 camera observations are off) without anti-aliasing, shadows or reflections, coarser primitives,
 arm links drawn with their collision hulls (option ``light_robot``); sensors evaluated once per
 control step instead of in each of robosuite's 25 physics substeps.

@@ -20,7 +20,7 @@ from torch import Tensor, nn
 
 CVAE_SIZES: dict[str, tuple[int, int, int, int]] = {
     "paper": (32, 64, 128, 256),
-    "small": (16, 32, 32, 64),
+    "small": (8, 16, 32, 64),
 }
 
 

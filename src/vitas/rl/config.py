@@ -80,11 +80,11 @@ class TrainConfig:
     """task options as key=value (e.g. noise=0.05 image_size=64)"""
 
     # --- PPO -------------------------------------------------------------------------------
-    minibatch_size: int = 256
+    minibatch_size: int = 128
     """samples per minibatch (one encoder forward + one optimizer step each)"""
-    update_epochs: int = 2
+    update_epochs: int = 4
     """passes over each rollout"""
-    learning_rate: float = 6e-4
+    learning_rate: float = 3e-4
     """Adam learning rate (encoders, auxiliary heads and actor-critic share one optimizer)"""
     anneal_lr: bool = False
     """linearly anneal the learning rate to 0 over total_steps"""
@@ -128,7 +128,7 @@ class TrainConfig:
     # --- runtime ---------------------------------------------------------------------------
     device: str = "auto"
     """torch device: auto (CUDA, else MPS, else CPU), cpu, cuda, cuda:N, mps"""
-    torch_threads: int = 1
+    torch_threads: int = 2
     """torch intra-op threads (0: torch's default)"""
     max_train_minutes: float | None = 13.5
     """stop training after this many minutes of this session (then the final checkpoint and
@@ -284,9 +284,9 @@ _PAPER = dict(
 _CPU = dict(
     num_envs=8,
     num_steps=128,
-    minibatch_size=256,
-    update_epochs=2,
-    learning_rate=6e-4,
+    minibatch_size=128,
+    update_epochs=4,
+    learning_rate=3e-4,
     adam_eps=1e-5,
     gamma=0.99,
     gae_lambda=0.95,
@@ -302,7 +302,7 @@ _CPU = dict(
     vector="sync",
     checkpoint_every=20_000,
     hidden_sizes=(256, 256),
-    torch_threads=1,
+    torch_threads=2,
     log_std_init=-0.5,
     norm_obs_keys=("proprio",),
     max_train_minutes=13.5,
