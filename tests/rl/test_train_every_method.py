@@ -1,0 +1,37 @@
+"""`vitas train --method NAME` smoke run for every registered method (issue 5): a few hundred
+steps on the real tactile task insertion-easy, each method's own named loss terms present and
+finite in metrics.jsonl. Slow (one subprocess per method); CI runs it with -m slow."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+
+from vitas.methods import list_methods
+
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", list_methods())
+def test_train_smoke_every_method(method, tmp_path):
+    run = tmp_path / "run"
+    args = [
+        "train", "--task", "insertion-easy", "--method", method, "--seed", "0",
+        "--total-steps", "256", "--num-envs", "2", "--num-steps", "64",
+        "--minibatch-size", "64", "--update-epochs", "1", "--torch-threads", "1",
+        "--run-dir", str(run), "--eval-episodes", "0", "--no-progress",
+    ]
+    p = subprocess.run([sys.executable, "-m", "vitas.cli", *args], env=ENV,
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    recs = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in recs] == [128, 256]
+    loss_keys = [k for k in recs[-1] if k.startswith("losses/loss_")]
+    for k in ("losses/policy_loss", "losses/value_loss", *loss_keys):
+        assert math.isfinite(recs[-1][k]), k
+    if method != "cnn":  # the plain CNN has no auxiliary loss
+        assert loss_keys, f"{method} logged no auxiliary loss term"
