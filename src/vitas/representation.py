@@ -202,10 +202,13 @@ class ViTaSRepresentation(Method):
         return same & near  # the diagonal is always True, so every row has a positive
 
     def contrastive_loss(self, v: Tensor, t: Tensor, info: BatchInfo) -> tuple[Tensor, int]:
-        """L_CON for this update (Eq. 4) and the phase u used. v, t: [B, D]."""
+        """L_CON for this update (Eq. 4) and the phase u used. v, t: [B, D] embeddings."""
+        return self._contrastive_terms(self.proj_v(v), self.proj_t(t), info)
+
+    def _contrastive_terms(self, v: Tensor, t: Tensor, info: BatchInfo) -> tuple[Tensor, int]:
+        """L_CON and u on already projected embeddings v, t [B, D]."""
         cfg = self.config
         u = phase(info.update_index, cfg.t_switch)
-        v, t = self.proj_v(v), self.proj_t(t)
         if cfg.variant == "released":  # both directions, every update, nothing frozen
             loss = 0.5 * (
                 soft_fusion_contrastive(v, t, v.detach(), cfg.k, cfg.tau)
@@ -231,16 +234,18 @@ class ViTaSRepresentation(Method):
         cfg = self.config
         v, t = self.embed(obs)  # the ONE encoder forward pass of this minibatch
         out = MethodOutput(features=self._features(obs, v, t))
+        rv, rt = v, t  # the space retrieval is measured in: L_CON's (projected) one
         if self.contrastive:
             assert t is not None
-            con, u = self.contrastive_loss(v, t, info)
+            rv, rt = self.proj_v(v), self.proj_t(t)
+            con, u = self._contrastive_terms(rv, rt, info)
             out.losses["loss_con"] = cfg.lam * con
             out.metrics["raw_loss_con"] = con.detach()
             out.metrics["phase"] = torch.tensor(float(u))
-        if t is not None:
+        if rt is not None:
             with torch.no_grad():  # vision -> touch top-1 retrieval within the minibatch
-                sim = F.normalize(v, dim=1) @ F.normalize(t, dim=1).T
-                hits = sim.argmax(1) == torch.arange(v.shape[0], device=v.device)
+                sim = F.normalize(rv, dim=1) @ F.normalize(rt, dim=1).T
+                hits = sim.argmax(1) == torch.arange(rv.shape[0], device=rv.device)
                 out.metrics["retrieval_v2t_top1"] = hits.float().mean()
         if self.cvae is not None:
             c = v if t is None else torch.cat([v, t], dim=1)  # fused feature c: grads to both
