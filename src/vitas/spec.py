@@ -50,7 +50,7 @@ class ObsSpec:
         return 0 if self.tactile is None else self.tactile[1] // self.tactile_channels
 
     @classmethod
-    def from_space(cls, space: gym.spaces.Dict, tactile_channels: int = 3) -> "ObsSpec":
+    def from_space(cls, space: gym.spaces.Dict, tactile_channels: int = 3) -> ObsSpec:
         """Build from a frame-stacked Dict observation space (keys rgb / tactile / proprio)."""
         if not isinstance(space, gym.spaces.Dict):
             raise ValueError(f"expected a Dict observation space, got {type(space).__name__}")

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
 import vitas  # noqa: F401
-import mujoco
-
 import vitas.envs as E
 from vitas.envs.insertion import PEG_SHAPES, SUCCESS_DIST, scripted_action
 

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import time
 
+import mujoco
 import numpy as np
 import pytest
 
 import vitas  # noqa: F401  (selects the offscreen GL backend before mujoco loads)
-import mujoco
-
 from vitas.envs.tactile import PadConfig, TactileReader, add_pads, real16_normalise, symlog
 
 G = 9.81

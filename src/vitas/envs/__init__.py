@@ -17,7 +17,14 @@ from typing import Any
 
 import gymnasium as gym
 
-from vitas.envs.registry import TaskInfo, list_tasks, make, register_task, resolve_options, task_info
+from vitas.envs.registry import (
+    TaskInfo,
+    list_tasks,
+    make,
+    register_task,
+    resolve_options,
+    task_info,
+)
 
 # Task families register themselves on import (each keeps its simulator import lazy).
 for _family in ("vitas.envs.insertion", "vitas.envs.robosuite_tasks", "vitas.envs.hand"):

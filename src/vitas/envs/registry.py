@@ -8,8 +8,9 @@ keeps environments cheap to create in subprocesses.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import gymnasium as gym
 
@@ -37,7 +38,7 @@ def register_task(
     _TASKS[name] = TaskInfo(name, factory, dict(defaults), description, family)
     gym_id = f"vitas/{name}-v0"
     if gym_id not in gym.registry:
-        gym.register(id=gym_id, entry_point=f"vitas.envs:_gym_entry", kwargs={"task": name})
+        gym.register(id=gym_id, entry_point="vitas.envs:_gym_entry", kwargs={"task": name})
 
 
 def list_tasks() -> list[str]:

@@ -46,9 +46,9 @@ while stepping: ``TactileReader.read``/``read_raw`` then compute the tactile sen
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
-from collections.abc import Sequence
 
 import numpy as np
 

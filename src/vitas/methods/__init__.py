@@ -7,8 +7,9 @@
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from vitas.methods.base import BatchInfo, Method, MethodOutput
 from vitas.spec import ObsSpec

@@ -64,7 +64,7 @@ class Method(nn.Module):
         """Policy features [B, feature_dim] for acting (no auxiliary losses)."""
         raise NotImplementedError
 
-    def forward(self, obs: dict[str, Tensor], info: BatchInfo) -> MethodOutput:  # noqa: D401
+    def forward(self, obs: dict[str, Tensor], info: BatchInfo) -> MethodOutput:
         """Features plus named auxiliary losses, from ONE encoder forward pass."""
         raise NotImplementedError
 
