@@ -125,26 +125,21 @@ class ViTaSRepresentation(Method):
         if cfg.use_tactile and spec.tactile is None:
             raise ValueError("ViTaS needs a 'tactile' observation (or use_tactile=False)")
         f, h, w, _ = spec.rgb
-        if h != w:
-            raise ValueError(f"rgb frames must be square, got {h}x{w}")
         d = cfg.embed_dim
         self.unified_encoder: UnifiedEncoder | None = None
         self.vision: VisionEncoder | None = None
         self.tactile: TactileEncoder | None = None
         if cfg.unified:
             assert spec.tactile is not None
+            if h != w:
+                raise ValueError(f"rgb frames must be square, got {h}x{w}")
             self.unified_encoder = UnifiedEncoder(
                 f, h, spec.tactile_pads, spec.tactile_channels, d, cfg.encoder_size
             )
         else:
-            self.vision = VisionEncoder(f, h, d, cfg.encoder_size)
+            self.vision = VisionEncoder.from_spec(spec, d, cfg.encoder_size)
             if cfg.use_tactile:
-                assert spec.tactile is not None
-                _, _, th, tw = spec.tactile
-                self.tactile = TactileEncoder(
-                    spec.tactile[0], spec.tactile_pads, spec.tactile_channels, th, tw, d,
-                    cfg.encoder_size,
-                )
+                self.tactile = TactileEncoder.from_spec(spec, d, cfg.encoder_size)
         n_mod = 2 if cfg.use_tactile else 1
         self.proprio_dim = (
             spec.proprio[0] * spec.proprio[1] if (cfg.use_proprio and spec.proprio) else 0

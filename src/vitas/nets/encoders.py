@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from vitas.spec import ObsSpec
+
 
 @dataclass(frozen=True)
 class EncoderSize:
@@ -69,6 +71,16 @@ class VisionEncoder(nn.Module):
         flat = _flat_dim(self.trunk, (3 * frames, image_size, image_size))
         self.head = nn.Sequential(nn.Linear(flat, embed_dim), nn.LayerNorm(embed_dim))
 
+    @classmethod
+    def from_spec(cls, spec: ObsSpec, embed_dim: int, size: str) -> VisionEncoder:
+        """The encoder for ``spec.rgb`` (F, S, S, 3); non-square frames are a ValueError."""
+        if spec.rgb is None:
+            raise ValueError("this encoder needs an 'rgb' observation")
+        f, h, w, _ = spec.rgb
+        if h != w:
+            raise ValueError(f"rgb frames must be square, got {h}x{w}")
+        return cls(f, h, embed_dim, size)
+
     def forward(self, rgb: Tensor) -> Tensor:
         return self.head(self.trunk(rgb_to_float(rgb)).flatten(1))
 
@@ -97,6 +109,14 @@ class TactileEncoder(nn.Module):
         )
         flat = pads * _flat_dim(self.trunk, (frames * channels, height, width))
         self.head = nn.Sequential(nn.Linear(flat, embed_dim), nn.LayerNorm(embed_dim))
+
+    @classmethod
+    def from_spec(cls, spec: ObsSpec, embed_dim: int, size: str) -> TactileEncoder:
+        """The encoder for ``spec.tactile`` (F, P*C, Ht, Wt) with C = spec.tactile_channels."""
+        if spec.tactile is None:
+            raise ValueError("this encoder needs a 'tactile' observation")
+        f, _, th, tw = spec.tactile
+        return cls(f, spec.tactile_pads, spec.tactile_channels, th, tw, embed_dim, size)
 
     def per_pad(self, tactile: Tensor) -> Tensor:
         """[B, F, P*C, H, W] -> [B*P, F*C, H, W] (pad-major channel layout, see vitas.envs)."""

@@ -94,16 +94,11 @@ class ConViTac(Method):
         cfg = self.config = config or ConViTacConfig()
         require_modalities(spec, self.name, 8, 4)
         assert spec.rgb is not None and spec.tactile is not None
-        f, h, w, _ = spec.rgb
-        if h != w:
-            raise ValueError(f"rgb frames must be square, got {h}x{w}")
-        _, _, th, tw = spec.tactile
         d, heads = CONVITAC_SIZES[cfg.size]
-        ft, pads, ch = spec.tactile[0], spec.tactile_pads, spec.tactile_channels
-        self.vision = VisionEncoder(f, h, d, cfg.size)
-        self.tactile = TactileEncoder(ft, pads, ch, th, tw, d, cfg.size)
-        self.cond_vision = VisionEncoder(f, h, d // 2, cfg.size)
-        self.cond_tactile = TactileEncoder(ft, pads, ch, th, tw, d // 2, cfg.size)
+        self.vision = VisionEncoder.from_spec(spec, d, cfg.size)
+        self.tactile = TactileEncoder.from_spec(spec, d, cfg.size)
+        self.cond_vision = VisionEncoder.from_spec(spec, d // 2, cfg.size)
+        self.cond_tactile = TactileEncoder.from_spec(spec, d // 2, cfg.size)
         half = d // 2
         self.proj_v: nn.Module = (
             nn.Sequential(nn.Linear(half, half), nn.BatchNorm1d(half))

@@ -124,21 +124,10 @@ class MViTac(Method):
         cfg = self.config = config or MViTacConfig()
         require_modalities(spec, self.name, 8, 4)
         assert spec.rgb is not None and spec.tactile is not None
-        f, h, w, _ = spec.rgb
-        if h != w:
-            raise ValueError(f"rgb frames must be square, got {h}x{w}")
-        _, _, th, tw = spec.tactile
         hidden, proj = MVITAC_HEADS[cfg.size]
         d = cfg.embed_dim
-        self.vision = _Branch(VisionEncoder(f, h, d, cfg.size), d, hidden, proj)
-        self.touch = _Branch(
-            TactileEncoder(
-                spec.tactile[0], spec.tactile_pads, spec.tactile_channels, th, tw, d, cfg.size
-            ),
-            d,
-            hidden,
-            proj,
-        )
+        self.vision = _Branch(VisionEncoder.from_spec(spec, d, cfg.size), d, hidden, proj)
+        self.touch = _Branch(TactileEncoder.from_spec(spec, d, cfg.size), d, hidden, proj)
         self.key_vision = copy.deepcopy(self.vision).requires_grad_(False)
         self.key_touch = copy.deepcopy(self.touch).requires_grad_(False)
         self.proprio_dim = proprio_dim(spec, cfg.use_proprio)

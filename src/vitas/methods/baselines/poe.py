@@ -137,17 +137,11 @@ class FusionMethod(Method):
         cfg = self.config = config
         require_modalities(spec, fusion, 8, 4)
         assert spec.rgb is not None and spec.tactile is not None
-        f, h, w, _ = spec.rgb
-        if h != w:
-            raise ValueError(f"rgb frames must be square, got {h}x{w}")
-        _, _, th, tw = spec.tactile
         self.pads, self.channels = spec.tactile_pads, spec.tactile_channels
         z = cfg.z_dim
         out = 2 * z if fusion == "poe" else z  # PoE experts output (mu, pre-softplus variance)
-        self.vision = VisionEncoder(f, h, out, cfg.size)
-        self.tactile = TactileEncoder(
-            spec.tactile[0], self.pads, self.channels, th, tw, out, cfg.size
-        )
+        self.vision = VisionEncoder.from_spec(spec, out, cfg.size)
+        self.tactile = TactileEncoder.from_spec(spec, out, cfg.size)
         self.fuse_mlp = mlp([2 * z, 2 * z, z]) if fusion == "concat" else None
         self.pair_head = nn.Linear(z, 1)
         self.contact_head = nn.Linear(z, 1)
