@@ -82,7 +82,15 @@ def probe_osmesa() -> bool:
 
 
 def configure_offscreen_gl() -> str:
-    """Choose the offscreen GL backend; returns "egl", "osmesa", the user's choice, or "" if none."""
+    """Choose the offscreen GL backend; returns "egl", "osmesa", the user's choice, or "" if none.
+
+    Also sets ``LP_NUM_THREADS=0`` unless the user set it: Mesa's software rasteriser (llvmpipe,
+    what EGL/OSMesa use without a GPU) then draws in the calling thread instead of handing each
+    64x64 frame to a pool of render threads. The hand-off costs more than it saves at these image
+    sizes (insertion with camera + touch: 785 -> 993 steps/s on 2 cores, docs/benchmarks.md) and
+    the pool competes with simulator worker processes. Hardware GL drivers ignore the variable.
+    """
+    os.environ.setdefault("LP_NUM_THREADS", "0")
     current = os.environ.get("MUJOCO_GL")
     if current:
         return current

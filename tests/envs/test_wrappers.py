@@ -166,5 +166,15 @@ def test_gl_keeps_user_choice(clean_gl_env):
     assert _gl.configure_offscreen_gl() == "osmesa"
 
 
+def test_gl_single_threaded_llvmpipe_by_default(clean_gl_env):
+    clean_gl_env.delenv("LP_NUM_THREADS", raising=False)
+    clean_gl_env.setattr(_gl, "probe_egl", lambda: True)
+    _gl.configure_offscreen_gl()
+    assert os.environ["LP_NUM_THREADS"] == "0"
+    clean_gl_env.setenv("LP_NUM_THREADS", "3")  # the user's value wins
+    _gl.configure_offscreen_gl()
+    assert os.environ["LP_NUM_THREADS"] == "3"
+
+
 def test_gl_real_probe_runs():
     assert isinstance(_gl.probe_egl(), bool) and isinstance(_gl.probe_osmesa(), bool)
