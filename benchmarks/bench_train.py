@@ -43,7 +43,14 @@ from vitas.rl.train import Trainer, build_agent, env_spec
 from vitas.runs import RunFolder
 
 TASK = "insertion-easy"
+PRECISION = "auto"  # encoder compute precision of every vitas config here (--precision)
 ROWS: list[tuple[str, str, str]] = []  # (section, measurement, value)
+
+
+def _dtype_name() -> str:
+    from vitas.device import pick_precision
+
+    return str(pick_precision(PRECISION, torch.device("cpu")) or torch.float32).replace("torch.", "")
 
 
 def row(section: str, what: str, value: str) -> None:
@@ -71,12 +78,13 @@ def bench_raw(num_envs: int, steps: int) -> float:
 
 
 def bench_train_cpu(iterations: int) -> float:
-    cfg = preset_config("cpu", progress=False, eval_episodes=0, device="cpu")
+    cfg = preset_config("cpu", progress=False, eval_episodes=0, device="cpu", precision=PRECISION)
     cfg = preset_config(
         "cpu",
         progress=False,
         eval_episodes=0,
         device="cpu",
+        precision=PRECISION,
         total_steps=cfg.batch_size * iterations,
         checkpoint_every=10**9,
     )
@@ -135,7 +143,7 @@ def _spec():
 
 def bench_paper_update(raw_sps: float) -> None:
     spec, adim = _spec()
-    cfg = preset_config("paper", device="cpu")
+    cfg = preset_config("paper", device="cpu", precision=PRECISION)
     method, policy = build_agent(
         cfg.method, cfg.method_kwargs, spec, adim, cfg, torch.device("cpu")
     )
@@ -159,7 +167,9 @@ def _update_cost(
     method_name: str, opts: dict, spec, adim: int, mb: int, reps: int
 ) -> tuple[float, float]:
     """(median seconds, FLOPs) of one minibatch update: forward + backward + Adam step."""
-    cfg = preset_config("cpu", method=method_name, minibatch_size=mb, device="cpu")
+    cfg = preset_config(
+        "cpu", method=method_name, minibatch_size=mb, device="cpu", precision=PRECISION
+    )
     method, policy = build_agent(method_name, opts, spec, adim, cfg, torch.device("cpu"))
     opt = torch.optim.Adam([*method.parameters(), *policy.parameters()], lr=1e-4)
     ro = _fake_rollout(spec, adim, mb)
@@ -199,11 +209,16 @@ def _conv_stack_cost(flops_target: float, mb: int, reps: int) -> tuple[float, fl
         if best is None or abs(np.log(f / flops_target)) < abs(np.log(best[1] / flops_target)):
             best = (net, f, opt, x)
     net, f, opt, x = best
+    from vitas.device import pick_precision
+
+    dtype = pick_precision(PRECISION, torch.device("cpu"))  # the same precision as ViTaS's convs
     ts = []
     for i in range(reps + 1):
         t = time.perf_counter()
         opt.zero_grad()
-        net(x).pow(2).mean().backward()
+        with torch.autocast("cpu", dtype=dtype, enabled=dtype is not None):
+            y = net(x)
+        y.float().pow(2).mean().backward()
         opt.step()
         ts.append(time.perf_counter() - t)
     return statistics.median(ts[1:]), f
@@ -233,8 +248,15 @@ def bench_flops_and_update(reps: int, do_flops: bool, do_update: bool) -> None:
         cnn_s, _ = _update_cost("cnn", plain_opts, spec, adim, mb, reps)
         row(
             "update",
-            f"ViTaS vs plain PPO update ('cnn', same encoders), minibatch {mb}",
-            f"{vitas_s:.2f} s vs {cnn_s:.2f} s = {vitas_s / cnn_s:.2f}x (target <= 1.5x)",
+            f"ViTaS vs plain PPO update ('cnn', same encoders), minibatch {mb}, {_dtype_name()}",
+            f"{vitas_s:.3f} s vs {cnn_s:.3f} s = {vitas_s / cnn_s:.2f}x (target <= 1.5x)",
+        )
+        half = {**cfg.method_kwargs, "cvae_batch": mb // 2}
+        half_s, _ = _update_cost("vitas", half, spec, adim, mb, reps)
+        row(
+            "update",
+            f"... ViTaS with cvae_batch={mb // 2} (L_VAE on half of each minibatch)",
+            f"{half_s:.3f} s vs {cnn_s:.3f} s = {half_s / cnn_s:.2f}x",
         )
 
 
@@ -326,9 +348,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--iterations", type=int, default=2, help="training iterations to time")
     p.add_argument("--reps", type=int, default=3, help="timed repeats of minibatch updates")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (cpu preset uses 1)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=preset_config("cpu").torch_threads,
+        help="torch threads (default: the cpu preset's)",
+    )
     p.add_argument("--markdown", default=None, help="write the table to this file")
+    p.add_argument(
+        "--precision", default="auto", help="encoder precision of our runs: auto | fp32 | bf16"
+    )
     args = p.parse_args(argv)
+    global PRECISION
+    PRECISION = args.precision
     torch.set_num_threads(args.threads)
     only = set(args.only.split(","))
     raw = bench_raw(preset_config("cpu").num_envs, 512) if only & {"raw", "train"} else None
@@ -350,8 +382,8 @@ def main(argv: list[str] | None = None) -> int:
             (
                 f"Command: `python benchmarks/bench_train.py {' '.join(argv or sys.argv[1:])}` "
                 f"(torch {torch.__version__}, {os.cpu_count()} CPUs, {args.threads} torch "
-                f"thread(s), "
-                f"load average at the end {load[0]:.1f}: the machine was shared, figures are noisy)"
+                f"thread(s), precision {args.precision} (encoders in {_dtype_name()}), load "
+                f"average at the end {load[0]:.1f})"
             ),
             "",
             "| section | measurement | result |",

@@ -1,4 +1,5 @@
-"""Pick the torch device: CUDA when present, else Apple MPS, else CPU; or the one asked for."""
+"""Pick the torch device (CUDA when present, else Apple MPS, else CPU) and the encoders' compute
+precision (bfloat16 autocast where the hardware has native bfloat16, else float32)."""
 
 from __future__ import annotations
 
@@ -46,3 +47,47 @@ def pick_device(requested: str = "auto") -> torch.device:
             raise ValueError(f"device={requested!r} requested but MPS is not available")
         return dev
     raise ValueError(f"device={requested!r} is not supported; valid: {', '.join(VALID_DEVICES)}")
+
+
+VALID_PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def cpu_has_native_bf16() -> bool:
+    """True when this CPU computes bfloat16 natively (Intel AMX tiles or AVX512-BF16).
+
+    Without them oneDNN emulates bfloat16 and autocast is slower than float32.
+    """
+    for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+        fn = getattr(torch.cpu, name, None)
+        try:
+            if fn is not None and fn():
+                return True
+        except Exception:  # noqa: BLE001  (a private probe; absent or failing means "no")
+            continue
+    return False
+
+
+def pick_precision(requested: str, device: torch.device) -> torch.dtype | None:
+    """The autocast dtype for the encoders on ``device``, or None for plain float32.
+
+    ``"fp32"``: None. ``"bf16"``: torch.bfloat16 (a ValueError on a CUDA GPU without bfloat16 or
+    on MPS). ``"auto"``: bfloat16 on a CUDA GPU that supports it and on a CPU with native bfloat16
+    (:func:`cpu_has_native_bf16`), float32 elsewhere. Only the convolutional / linear encoder
+    layers run in bfloat16 (weights, optimizer state, losses and the policy heads stay float32);
+    on the 2-core AMX CPUs of this project it makes the ViTaS PPO update ~1.5x faster
+    (docs/benchmarks.md).
+    """
+    req = str(requested).strip().lower()
+    if req not in VALID_PRECISIONS:
+        raise ValueError(f"precision={requested!r} is invalid; allowed: {' | '.join(VALID_PRECISIONS)}")
+    if req == "fp32":
+        return None
+    if device.type == "cuda":
+        ok = torch.cuda.is_bf16_supported()
+    elif device.type == "cpu":
+        ok = cpu_has_native_bf16() if req == "auto" else True
+    else:
+        ok = False
+    if req == "bf16" and not ok:
+        raise ValueError(f"precision='bf16' is not supported on device {device}; use 'fp32' or 'auto'")
+    return torch.bfloat16 if ok else None

@@ -36,7 +36,7 @@ from torch import Tensor, nn
 
 from vitas.losses import multi_positive_nce, phase, soft_fusion_contrastive
 from vitas.methods.base import BatchInfo, Method, MethodOutput
-from vitas.nets.cvae import CVAE, CVAE_SIZES
+from vitas.nets.cvae import CVAE, CVAE_SIZES, kl_standard_normal
 from vitas.nets.encoders import SIZES, TactileEncoder, UnifiedEncoder, VisionEncoder
 from vitas.spec import ObsSpec
 
@@ -73,6 +73,10 @@ class ViTaSConfig:
     """True = ablation U: one shared encoder for image and touch"""
     use_cvae: bool = True
     """False = ablation C: no CVAE"""
+    cvae_batch: int = 0
+    """L_VAE on only the first ``cvae_batch`` samples of each minibatch (0: all, the paper).
+    Trainers' minibatches are random subsets, so this is an unbiased estimate of the same loss
+    at a fraction of the CVAE's cost (the CVAE is half of a small-size update on a CPU)"""
     use_proprio: bool = True
     """append the flattened proprioception to the policy feature when the task has it"""
     tc_window: int = 2
@@ -106,6 +110,8 @@ class ViTaSConfig:
             raise bad("mu", "a float >= 0")
         if self.variant not in VARIANTS:
             raise bad("variant", str(VARIANTS))
+        if not isinstance(self.cvae_batch, int) or self.cvae_batch < 0:
+            raise bad("cvae_batch", "an int >= 0 (0: the whole minibatch)")
         if not isinstance(self.tc_window, int) or self.tc_window < 0:
             raise bad("tc_window", "an int >= 0")
         if self.unified and not self.use_tactile:
@@ -116,6 +122,7 @@ class ViTaSRepresentation(Method):
     """Vision + tactile encoders, soft fusion contrastive loss and CVAE, for one ObsSpec."""
 
     name = "vitas"
+    supports_autocast = True  # encoders and CVAE nets under self.autocast(); losses in float32
 
     def __init__(self, spec: ObsSpec, config: ViTaSConfig | None = None):
         super().__init__(spec)
@@ -160,12 +167,14 @@ class ViTaSRepresentation(Method):
     # -- encoders -------------------------------------------------------------------------------
     def embed(self, obs: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
         """Modality embeddings: vision [B, D] and tactile [B, D] (None without touch)."""
-        if self.unified_encoder is not None:
-            return self.unified_encoder(obs["rgb"], obs["tactile"])
-        assert self.vision is not None
-        v = self.vision(obs["rgb"])
-        t = self.tactile(obs["tactile"]) if self.tactile is not None else None
-        return v, t
+        with self.autocast():  # bfloat16 convs/linears when a compute dtype is set; else a no-op
+            if self.unified_encoder is not None:
+                v, t = self.unified_encoder(obs["rgb"], obs["tactile"])
+            else:
+                assert self.vision is not None
+                v = self.vision(obs["rgb"])
+                t = self.tactile(obs["tactile"]) if self.tactile is not None else None
+        return v.float(), (t.float() if t is not None else None)  # losses and heads: float32
 
     def contrastive_embeddings(self, obs: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
         """The spaces L_CON compares: projected vision and tactile embeddings, [B, D] each."""
@@ -244,7 +253,13 @@ class ViTaSRepresentation(Method):
                 out.metrics["retrieval_v2t_top1"] = hits.float().mean()
         if self.cvae is not None:
             c = v if t is None else torch.cat([v, t], dim=1)  # fused feature c: grads to both
-            recon, kl, _ = self.cvae.losses(self.current_frame(obs), c)
+            n = min(cfg.cvae_batch, c.shape[0]) if cfg.cvae_batch else c.shape[0]
+            c = c[:n]  # cvae_batch: an unbiased subsample of the (shuffled) minibatch
+            frame = self.current_frame({"rgb": obs["rgb"][:n]})
+            with self.autocast():
+                o_hat, mu_z, logvar_z = self.cvae(frame, c)
+            recon = F.mse_loss(o_hat.float(), frame)  # Eq. 6 terms, in float32
+            kl = kl_standard_normal(mu_z.float(), logvar_z.float())
             out.losses["loss_recon"] = cfg.mu * recon
             out.losses["loss_kl"] = cfg.mu * kl
             out.metrics["raw_loss_recon"] = recon.detach()

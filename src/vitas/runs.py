@@ -166,6 +166,7 @@ def plot_curve(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     recs = MetricsLog(metrics_path).read()
     panels = list(panels)
@@ -176,6 +177,7 @@ def plot_curve(
             xs, ys = zip(*pts)
             ax.plot(xs, ys, marker="." if len(pts) < 50 else None)
         ax.set_xlabel("environment steps")
+        ax.xaxis.set_major_formatter(matplotlib.ticker.EngFormatter(sep=""))  # 100k, not 100000
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         if key.endswith("success_rate"):

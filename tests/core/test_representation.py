@@ -186,3 +186,55 @@ def test_learning_check_on_synthetic_pairs():
         opt.step()
         losses.append(out.metrics["raw_loss_recon"].item() + out.metrics["raw_loss_kl"].item())
     assert sum(losses[-10:]) / 10 < 0.5 * sum(losses[:10]) / 10
+
+
+def test_cvae_batch_is_the_same_loss_on_a_subsample():
+    torch.manual_seed(0)
+    full = ViTaSRepresentation(SPEC, ViTaSConfig(encoder_size="small", cvae_size="small", lam=0.0))
+    sub = ViTaSRepresentation(
+        SPEC, ViTaSConfig(encoder_size="small", cvae_size="small", lam=0.0, cvae_batch=5)
+    )
+    sub.load_state_dict(full.state_dict())
+    seen = []
+    sub.cvae.register_forward_hook(lambda m, args, out: seen.append(args[0].shape[0]))
+    obs = batch(12)
+    torch.manual_seed(3)
+    a = sub(obs, BatchInfo(update_index=1))
+    torch.manual_seed(3)
+    b = full({k: v[:5] for k, v in obs.items()}, BatchInfo(update_index=1))
+    assert seen == [5] and a.features.shape[0] == 12  # the policy still sees all 12
+    torch.testing.assert_close(a.metrics["raw_loss_recon"], b.metrics["raw_loss_recon"])
+    torch.testing.assert_close(a.metrics["raw_loss_kl"], b.metrics["raw_loss_kl"])
+    with pytest.raises(ValueError, match="cvae_batch"):
+        ViTaSConfig(cvae_batch=-1)
+
+
+def test_bf16_autocast_runs_encoders_in_bf16_and_returns_float32():
+    torch.manual_seed(0)
+    cfg = ViTaSConfig(encoder_size="small", cvae_size="small", k=3)
+    ref = ViTaSRepresentation(SPEC, cfg)
+    amp = ViTaSRepresentation(SPEC, cfg)
+    amp.load_state_dict(ref.state_dict())
+    assert amp.set_compute_dtype(torch.bfloat16) and amp.compute_dtype == torch.bfloat16
+    dtypes = []
+    amp.vision.trunk[0].register_forward_hook(lambda m, a, out: dtypes.append(out.dtype))
+    obs = batch()
+    torch.manual_seed(1)
+    o32 = ref(obs, BatchInfo(update_index=1))
+    torch.manual_seed(1)
+    o16 = amp(obs, BatchInfo(update_index=1))
+    assert dtypes == [torch.bfloat16]  # the convs ran in bfloat16 ...
+    assert o16.features.dtype == torch.float32  # ... features and losses are float32
+    assert all(v.dtype == torch.float32 for v in o16.losses.values())
+    torch.testing.assert_close(o16.features, o32.features, atol=0.1, rtol=0.05)
+    for name in o32.losses:
+        torch.testing.assert_close(o16.losses[name], o32.losses[name], atol=0.05, rtol=0.05)
+    sum(o16.losses.values()).backward()
+    assert all(p.grad is None or p.grad.dtype == torch.float32 for p in amp.parameters())
+    assert amp.set_compute_dtype(None) and amp.compute_dtype is None
+
+
+def test_methods_without_autocast_support_stay_float32():
+    m = build_method("m3l", SPEC, size="small")
+    assert not m.supports_autocast
+    assert m.set_compute_dtype(torch.bfloat16) is False and m.compute_dtype is None

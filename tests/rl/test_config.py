@@ -64,6 +64,21 @@ def test_default_is_cpu_preset_and_cli_overrides():
     assert TrainConfig.from_dict(c.to_dict()) == c
 
 
+def test_cpu_preset_method_options_keep_what_defines_an_ablation():
+    from vitas.rl.config import preset_method_options as opts
+
+    assert opts("cpu", "vitas") == {"encoder_size": "small", "cvae_size": "small", "lam": 0.1, "mu": 0.01}
+    assert "lam" not in opts("cpu", "vitas-no-contrastive")  # lambda stays 0 (ablation S)
+    assert opts("cpu", "cnn") == {"encoder_size": "small"}
+    assert opts("paper", "vitas") == {}  # the paper preset: the paper's weights
+    c = parse_config(["--method", "vitas-no-contrastive"])
+    from vitas.methods import build_method
+    from vitas.spec import ObsSpec
+
+    rep = build_method(c.method, ObsSpec(rgb=(1, 64, 64, 3), tactile=(1, 6, 32, 32)), **c.method_kwargs)
+    assert rep.config.lam == 0.0 and rep.config.mu == 0.01 and not rep.contrastive
+
+
 def test_help_lists_fields_with_docstrings(capsys):
     with pytest.raises(SystemExit) as e:
         parse_config(["--help"])
@@ -81,6 +96,7 @@ def test_help_lists_fields_with_docstrings(capsys):
         ({"vector": "threads"}, "vector='threads'"),
         ({"hidden_sizes": ()}, "hidden_sizes"),
         ({"method_options": ("k5",)}, "not of the form key=value"),
+        ({"precision": "fp16"}, "precision='fp16'"),
     ],
 )
 def test_bad_values_name_the_field(kw, msg):

@@ -51,14 +51,40 @@ class MethodOutput:
 
 
 class Method(nn.Module):
-    """Base class of every representation method. Subclasses set ``feature_dim``."""
+    """Base class of every representation method. Subclasses set ``feature_dim``.
+
+    Mixed precision: a method whose class sets ``supports_autocast = True`` runs its encoder
+    networks under ``self.autocast()`` (bfloat16 when the trainer calls
+    ``set_compute_dtype(torch.bfloat16)``) and returns float32 features and losses; the others
+    always compute in float32.
+    """
 
     name: str = "base"
     feature_dim: int
+    supports_autocast: bool = False
 
     def __init__(self, spec: ObsSpec) -> None:
         super().__init__()
         self.spec = spec
+        self.compute_dtype: torch.dtype | None = None  # None: float32 everywhere
+
+    def set_compute_dtype(self, dtype: torch.dtype | None) -> bool:
+        """Ask for autocast of the encoders in ``dtype`` (None: float32). Returns whether the
+        method honours it (False, and float32 stays, when ``supports_autocast`` is False)."""
+        if dtype is not None and not self.supports_autocast:
+            self.compute_dtype = None
+            return False
+        self.compute_dtype = dtype
+        return True
+
+    def autocast(self) -> torch.autocast:
+        """Autocast context for the encoder networks (disabled unless a compute dtype is set)."""
+        try:
+            dev = next(self.parameters()).device.type
+        except StopIteration:
+            dev = "cpu"
+        dtype = self.compute_dtype
+        return torch.autocast(device_type=dev, dtype=dtype, enabled=dtype is not None)
 
     def encode(self, obs: dict[str, Tensor]) -> Tensor:
         """Policy features [B, feature_dim] for acting (no auxiliary losses)."""

@@ -128,6 +128,10 @@ class TrainConfig:
     # --- runtime ---------------------------------------------------------------------------
     device: str = "auto"
     """torch device: auto (CUDA, else MPS, else CPU), cpu, cuda, cuda:N, mps"""
+    precision: str = "auto"
+    """encoder compute precision: auto (bfloat16 autocast on a CUDA GPU with bfloat16 and on a CPU
+    with native bfloat16, e.g. AMX; float32 elsewhere), fp32, bf16. Weights, optimizer state,
+    losses and the policy heads are always float32"""
     torch_threads: int = 2
     """torch intra-op threads (0: torch's default)"""
     max_train_minutes: float | None = 13.5
@@ -183,6 +187,7 @@ class TrainConfig:
             "one or more positive integers",
         )
         need(self.torch_threads >= 0, "torch_threads", "an integer >= 0")
+        need(self.precision in ("auto", "fp32", "bf16"), "precision", "auto | fp32 | bf16")
         need(
             self.max_train_minutes is None or self.max_train_minutes > 0,
             "max_train_minutes",
@@ -312,12 +317,18 @@ PRESETS: dict[str, dict[str, Any]] = {"paper": _PAPER, "cpu": _CPU}
 
 # Method options each preset passes to build_method, by method-name pattern (fnmatch, first
 # match wins); `--method-options` entries are applied on top. Unmatched methods get their own
-# defaults. The cpu preset uses the small encoder / CVAE widths (vitas.nets: ~8x fewer FLOPs).
+# defaults. The cpu preset uses the small encoder / CVAE widths (vitas.nets: ~8x fewer FLOPs)
+# and, for the ViTaS family, the released code's loss weights (lambda 0.1, mu 0.01 instead of
+# the paper's 1 and 0.1): with the paper's weights the 13.5-minute main job plateaued at 10-30%
+# evaluation success (three attempts); with these it reaches 100% (docs/training.md). Ablations
+# keep what defines them (no-contrastive: lambda stays 0).
 _SMALL = {"encoder_size": "small", "cvae_size": "small"}
+_CPU_VITAS = {**_SMALL, "lam": 0.1, "mu": 0.01}
 PRESET_METHOD_OPTIONS: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {},
     "cpu": {
-        "vitas*": _SMALL,
+        "vitas-no-contrastive": {k: v for k, v in _CPU_VITAS.items() if k != "lam"},
+        "vitas*": _CPU_VITAS,
         "cnn": {"encoder_size": "small"},
         **{b: {"size": "small"} for b in ("m3l", "vtt", "poe", "concat", "mvitac", "convitac")},
     },

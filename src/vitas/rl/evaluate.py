@@ -99,6 +99,7 @@ def evaluate_policy(
 
     if episodes < 1:
         raise ValueError(f"episodes={episodes} is invalid; allowed: >= 1")
+    torch.manual_seed(seed)  # the sampled actions too: the same seed gives the same episodes
     n = min(episodes, num_envs or min(cfg.num_envs, 8))
     quota = np.full(n, episodes // n)
     quota[: episodes % n] += 1

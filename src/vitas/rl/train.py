@@ -51,7 +51,7 @@ from vitas.checkpoint import (
     save_checkpoint,
     unprefixed,
 )
-from vitas.device import pick_device
+from vitas.device import pick_device, pick_precision
 from vitas.envs.vector import count_env_errors, make_vector_env, task_env_fns
 from vitas.methods import build_method
 from vitas.methods.base import Method
@@ -154,6 +154,8 @@ def build_agent(
             f"method option k={k} (positives per sample) is larger than "
             f"minibatch_size={cfg.minibatch_size}; allowed: k <= minibatch_size"
         )
+    # bfloat16 autocast of the encoders where the hardware has it (cfg.precision, vitas.device)
+    method.set_compute_dtype(pick_precision(cfg.precision, device))
     policy = ActorCritic(method.feature_dim, action_dim, cfg.hidden_sizes, cfg.log_std_init)
     return method, policy.to(device)
 
@@ -586,7 +588,9 @@ def run_training(cfg: TrainConfig, resume_dir: Path | None = None) -> int:
         print(
             f"training {cfg.method} ({n_params / 1e6:.2f}M params) on {cfg.task} with PPO "
             f"[{cfg.preset} preset: {cfg.num_envs} envs x {cfg.num_steps} steps, minibatch "
-            f"{cfg.minibatch_size}, {cfg.update_epochs} epochs] on {device} -> {run.path}",
+            f"{cfg.minibatch_size}, {cfg.update_epochs} epochs] on {device}, encoders in "
+            f"{str(trainer.method.compute_dtype or torch.float32).replace('torch.', '')} "
+            f"-> {run.path}",
             file=sys.stderr,
         )
         t0 = time.time()
