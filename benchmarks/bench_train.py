@@ -15,7 +15,8 @@ Sections (each prints a table row; --markdown writes them all with the command l
   update   ViTaS minibatch update vs a plain PPO update with the same encoders ('cnn' method:
            no contrastive term, no CVAE); target <= 1.5x
   sb3      Stable-Baselines3 PPO (MultiInputPolicy / CombinedExtractor: NatureCNN on the stacked
-           image, flattened touch + proprio) on the same envs; our training steps/s vs its
+           image, flattened touch + proprio) on the same envs; our training steps/s vs its, for
+           ViTaS and for our PPO with plain CNN encoders ('cnn', like for like)
   memory   peak resident memory (ru_maxrss) of a `vitas train` subprocess with the defaults
 """
 
@@ -77,10 +78,11 @@ def bench_raw(num_envs: int, steps: int) -> float:
     return sps
 
 
-def bench_train_cpu(iterations: int) -> float:
+def bench_train_cpu(iterations: int, method: str = "vitas") -> float:
     cfg = preset_config("cpu", progress=False, eval_episodes=0, device="cpu", precision=PRECISION)
     cfg = preset_config(
         "cpu",
+        method=method,
         progress=False,
         eval_episodes=0,
         device="cpu",
@@ -103,7 +105,7 @@ def bench_train_cpu(iterations: int) -> float:
     upd = statistics.mean(r["perf/update_s"] for r in recs)
     row(
         "train",
-        f"cpu preset ({cfg.num_envs}x{cfg.num_steps}, mb {cfg.minibatch_size}, "
+        f"cpu preset, method {method} ({cfg.num_envs}x{cfg.num_steps}, mb {cfg.minibatch_size}, "
         f"{cfg.update_epochs} epochs), {iterations} iterations",
         f"{sps:.0f} steps/s (rollout {roll:.1f} s + update {upd:.1f} s per {cfg.batch_size} steps)",
     )
@@ -260,7 +262,7 @@ def bench_flops_and_update(reps: int, do_flops: bool, do_update: bool) -> None:
         )
 
 
-def bench_sb3(ours_sps: float | None, iterations: int) -> None:
+def bench_sb3(ours_sps: float | None, iterations: int, cnn_sps: float | None = None) -> None:
     import gymnasium as gym
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -311,6 +313,8 @@ def bench_sb3(ours_sps: float | None, iterations: int) -> None:
     msg = f"{sps:.0f} steps/s ({n_params / 1e6:.2f}M params, same rollout/minibatch/epochs)"
     if ours_sps:
         msg += f"; ours / SB3 = {ours_sps / sps:.2f}x (target >= 1.5x)"
+    if cnn_sps:  # like for like: our PPO with plain CNN encoders, no auxiliary loss
+        msg += f"; our plain-CNN PPO ('cnn') / SB3 = {cnn_sps / sps:.2f}x"
     row("sb3", "Stable-Baselines3 PPO MultiInputPolicy", msg)
 
 
@@ -372,7 +376,8 @@ def main(argv: list[str] | None = None) -> int:
     if only & {"flops", "update"}:
         bench_flops_and_update(args.reps, "flops" in only, "update" in only)
     if "sb3" in only:
-        bench_sb3(ours, args.iterations)
+        cnn = bench_train_cpu(args.iterations, method="cnn")
+        bench_sb3(ours, args.iterations, cnn)
     if "memory" in only:
         bench_memory(args.iterations)
     if args.markdown:

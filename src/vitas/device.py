@@ -60,10 +60,11 @@ def cpu_has_native_bf16() -> bool:
     for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
         fn = getattr(torch.cpu, name, None)
         try:
-            if fn is not None and fn():
-                return True
+            ok = fn is not None and bool(fn())
         except Exception:  # noqa: BLE001  (a private probe; absent or failing means "no")
-            continue
+            ok = False
+        if ok:
+            return True
     return False
 
 
