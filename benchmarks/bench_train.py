@@ -37,6 +37,7 @@ import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
+from vitas.device import pick_precision
 from vitas.envs.vector import make_vector_env, task_env_fns
 from vitas.rl.config import preset_config
 from vitas.rl.ppo import PPOHyper, Rollout, ppo_update
@@ -49,8 +50,6 @@ ROWS: list[tuple[str, str, str]] = []  # (section, measurement, value)
 
 
 def _dtype_name() -> str:
-    from vitas.device import pick_precision
-
     return str(pick_precision(PRECISION, torch.device("cpu")) or torch.float32).replace("torch.", "")
 
 
@@ -211,8 +210,6 @@ def _conv_stack_cost(flops_target: float, mb: int, reps: int) -> tuple[float, fl
         if best is None or abs(np.log(f / flops_target)) < abs(np.log(best[1] / flops_target)):
             best = (net, f, opt, x)
     net, f, opt, x = best
-    from vitas.device import pick_precision
-
     dtype = pick_precision(PRECISION, torch.device("cpu"))  # the same precision as ViTaS's convs
     ts = []
     for i in range(reps + 1):

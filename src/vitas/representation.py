@@ -36,7 +36,7 @@ from torch import Tensor, nn
 
 from vitas.losses import multi_positive_nce, phase, soft_fusion_contrastive
 from vitas.methods.base import BatchInfo, Method, MethodOutput
-from vitas.nets.cvae import CVAE, CVAE_SIZES, kl_standard_normal
+from vitas.nets.cvae import CVAE, CVAE_SIZES
 from vitas.nets.encoders import SIZES, TactileEncoder, UnifiedEncoder, VisionEncoder
 from vitas.spec import ObsSpec
 
@@ -256,10 +256,8 @@ class ViTaSRepresentation(Method):
             n = min(cfg.cvae_batch, c.shape[0]) if cfg.cvae_batch else c.shape[0]
             c = c[:n]  # cvae_batch: an unbiased subsample of the (shuffled) minibatch
             frame = self.current_frame({"rgb": obs["rgb"][:n]})
-            with self.autocast():
-                o_hat, mu_z, logvar_z = self.cvae(frame, c)
-            recon = F.mse_loss(o_hat.float(), frame)  # Eq. 6 terms, in float32
-            kl = kl_standard_normal(mu_z.float(), logvar_z.float())
+            with self.autocast():  # the CVAE's nets in bfloat16 if set; its loss terms in float32
+                recon, kl, _ = self.cvae.losses(frame, c)
             out.losses["loss_recon"] = cfg.mu * recon
             out.losses["loss_kl"] = cfg.mu * kl
             out.metrics["raw_loss_recon"] = recon.detach()

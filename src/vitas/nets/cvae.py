@@ -87,9 +87,12 @@ class CVAE(nn.Module):
         return self.decode(z, cond), mu, logvar
 
     def losses(self, frame: Tensor, c: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Eq. 6 terms: (recon MSE mean, KL summed over z and averaged over batch, o_hat)."""
+        """Eq. 6 terms: (recon MSE mean, KL summed over z and averaged over batch, o_hat).
+
+        The terms are computed in float32 even when the networks ran under bfloat16 autocast."""
         recon, mu, logvar = self(frame, c)
-        return F.mse_loss(recon, frame), kl_standard_normal(mu, logvar), recon
+        recon = recon.float()
+        return F.mse_loss(recon, frame), kl_standard_normal(mu.float(), logvar.float()), recon
 
     @torch.no_grad()
     def sample(self, c: Tensor, generator: torch.Generator | None = None) -> Tensor:
