@@ -285,33 +285,22 @@ _PAPER = dict(
     max_train_minutes=None,
 )
 
-# The `cpu` preset: tuned for a 2-core CPU (see docs/training.md for the measured curve).
-_CPU = dict(
-    num_envs=8,
-    num_steps=128,
-    minibatch_size=128,
-    update_epochs=4,
-    learning_rate=3e-4,
-    adam_eps=1e-5,
-    gamma=0.99,
-    gae_lambda=0.95,
-    clip_coef=0.2,
-    ent_coef=0.0,
-    vf_coef=0.5,
-    max_grad_norm=0.5,
-    total_steps=150_000,
-    frame_stack=4,
-    norm_reward=True,
-    clip_vloss=True,
-    anneal_lr=False,
-    vector="sync",
-    checkpoint_every=20_000,
-    hidden_sizes=(256, 256),
-    torch_threads=2,
-    log_std_init=-0.5,
-    norm_obs_keys=("proprio",),
-    max_train_minutes=13.5,
-)
+# The `cpu` preset: the same PPO with the changes that fit a 2-core CPU (docs/training.md has the
+# measured curve). Only the differences from `paper` are listed.
+_CPU = {
+    **_PAPER,
+    "num_envs": 8,
+    "minibatch_size": 128,
+    "update_epochs": 4,
+    "learning_rate": 3e-4,
+    "total_steps": 150_000,
+    "vector": "sync",
+    "checkpoint_every": 20_000,
+    "torch_threads": 2,
+    "log_std_init": -0.5,
+    "norm_obs_keys": ("proprio",),
+    "max_train_minutes": 13.5,
+}
 
 PRESETS: dict[str, dict[str, Any]] = {"paper": _PAPER, "cpu": _CPU}
 
