@@ -171,3 +171,27 @@ def test_defaults_are_the_paper_sizes():
     assert (cvae.image_size, cvae.latent_dim, cvae.side) == (64, 64, 4)
     assert cvae.projector[0].out_features == 128 and cvae.to_stats.out_features == 2 * 64
     assert cvae.encoder_conv[0].out_channels == 32  # "paper" widths
+
+
+def test_decoder_channels_last_matches_the_planar_decoder():
+    # decode() feeds the transposed convolutions a channels-last map (a speed choice only): the
+    # frame and the weight gradients equal those of the planar layout on the same weights.
+    torch.manual_seed(0)
+    cvae = CVAE(cond_in=6, image_size=64, latent_dim=3, cond_dim=5, size="small")
+    z, cond = torch.randn(16, 3), torch.randn(16, 5)
+    runs = []
+    for planar in (False, True):
+        cvae.zero_grad()
+        if planar:
+            h = cvae.from_latent(torch.cat([z, cond], dim=1)).reshape(-1, cvae._ch_last, 4, 4)
+            out = cvae.decoder_conv(h.contiguous())
+        else:
+            out = cvae.decode(z, cond)
+        out.pow(2).sum().backward()
+        runs.append((out.detach(), [p.grad.clone() for p in cvae.parameters() if p.grad is not None]))
+    (o_cl, g_cl), (o_pl, g_pl) = runs
+    assert o_cl.shape == (16, 3, 64, 64)
+    torch.testing.assert_close(o_cl, o_pl, rtol=1e-4, atol=1e-6)
+    assert len(g_cl) == len(g_pl) > 0
+    for a, b in zip(g_cl, g_pl):
+        torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-6)

@@ -64,6 +64,27 @@ def test_rgb_to_float_layout_and_scale():
     assert rgb.max().item() == 143  # the input is not modified in place
 
 
+def test_rgb_to_float_is_channels_last_and_encodes_as_planar_input():
+    # The channels-last layout is a speed choice only: the encoder's output and its weight
+    # gradients must match the planar (NCHW-contiguous) input on the same weights and data.
+    rgb = torch.randint(0, 256, (8, 4, 64, 64, 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
+    x = rgb_to_float(rgb)
+    assert x.is_contiguous(memory_format=torch.channels_last) and not x.is_contiguous()
+    torch.manual_seed(0)
+    enc = VisionEncoder(frames=4, image_size=64, embed_dim=16, size="small")
+    outs, grads = [], []
+    for inp in (x, x.contiguous()):
+        enc.zero_grad()
+        out = enc.head(enc.trunk(inp).flatten(1))
+        out.pow(2).sum().backward()
+        outs.append(out.detach())
+        grads.append([p.grad.clone() for p in enc.parameters()])
+    torch.testing.assert_close(outs[0], outs[1], rtol=1e-4, atol=1e-5)
+    for g_cl, g_planar in zip(*grads):
+        torch.testing.assert_close(g_cl, g_planar, rtol=1e-3, atol=1e-5)
+    torch.testing.assert_close(enc(rgb), outs[1], rtol=1e-4, atol=1e-5)  # forward() uses it
+
+
 @pytest.mark.parametrize("shape", [(2, 3, 4, 3), (2, 2, 3, 4, 4), (1, 2, 2, 3, 4, 3)])
 def test_rgb_to_float_bad_shape(shape):
     with pytest.raises(ValueError, match=r"\[B, F, H, W, 3\]"):

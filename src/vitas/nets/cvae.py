@@ -77,7 +77,10 @@ class CVAE(nn.Module):
     def decode(self, z: Tensor, cond: Tensor) -> Tensor:
         """q_psi: z [B, L], cond [B, cond_dim] -> frame [B, 3, S, S] in [0, 1]."""
         h = self.from_latent(torch.cat([z, cond], dim=1))
-        return self.decoder_conv(h.reshape(-1, self._ch_last, self.side, self.side))
+        h = h.reshape(-1, self._ch_last, self.side, self.side)
+        # channels-last: oneDNN's CPU transposed convolutions run ~1.2x faster on it (the values
+        # are the same; docs/benchmarks.md, "channels-last")
+        return self.decoder_conv(h.contiguous(memory_format=torch.channels_last))
 
     def forward(self, frame: Tensor, c: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Eq. 6: frame [B, 3, S, S], c [B, cond_in] -> (o_hat [B,3,S,S], mu [B,L], logvar [B,L])."""

@@ -37,11 +37,18 @@ def get_size(name: str) -> EncoderSize:
 
 
 def rgb_to_float(rgb: Tensor) -> Tensor:
-    """uint8 [B, F, H, W, 3] -> float [B, F*3, H, W] in [0, 1] (frames stacked on channels)."""
+    """uint8 [B, F, H, W, 3] -> float [B, F*3, H, W] in [0, 1] (frames stacked on channels:
+    channel f*3 + c is colour c of frame f).
+
+    The result is stored channels-last (``torch.channels_last``: the frames' own H, W, colour
+    order, so the uint8 data is copied once and never transposed to planes). oneDNN's CPU
+    convolutions take channels-last input directly; with planar input the first conv (12 input
+    channels) costs ~2.3x more forward + backward (docs/benchmarks.md, "channels-last").
+    """
     if rgb.dim() != 5 or rgb.shape[-1] != 3:
         raise ValueError(f"rgb must have shape [B, F, H, W, 3], got {tuple(rgb.shape)}")
     b, f, h, w, _ = rgb.shape
-    x = rgb.permute(0, 1, 4, 2, 3).reshape(b, f * 3, h, w)
+    x = rgb.permute(0, 2, 3, 1, 4).reshape(b, h, w, f * 3).permute(0, 3, 1, 2)
     return x.float().div_(255.0) if x.dtype == torch.uint8 else x.float()
 
 
