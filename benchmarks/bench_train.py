@@ -53,6 +53,8 @@ from vitas.runs import TrainingRun
 
 TASK = "insertion-easy"
 PRECISION = "auto"  # encoder compute precision of every vitas config here (--precision)
+THREADS = 2  # torch threads of every training run here (--threads)
+METHOD_OPTIONS: tuple[str, ...] = ()  # --method-options of the ViTaS training runs
 ROWS: list[tuple[str, str, str]] = []  # (section, measurement, value)
 
 
@@ -87,7 +89,7 @@ def bench_raw(num_envs: int, steps: int) -> float:
 
 
 def bench_train_cpu(iterations: int, method: str = "vitas") -> float:
-    cfg = preset_config("cpu", progress=False, eval_episodes=0, device="cpu", precision=PRECISION)
+    base = preset_config("cpu")
     cfg = preset_config(
         "cpu",
         method=method,
@@ -95,7 +97,9 @@ def bench_train_cpu(iterations: int, method: str = "vitas") -> float:
         eval_episodes=0,
         device="cpu",
         precision=PRECISION,
-        total_steps=cfg.batch_size * iterations,
+        torch_threads=THREADS,
+        method_options=METHOD_OPTIONS if method == "vitas" else (),
+        total_steps=base.batch_size * iterations,
         checkpoint_every=10**9,
     )
     tr = Trainer(cfg, torch.device("cpu"))
@@ -112,10 +116,11 @@ def bench_train_cpu(iterations: int, method: str = "vitas") -> float:
     sps = cfg.total_steps / wall
     roll = statistics.mean(r["perf/rollout_s"] for r in recs)
     upd = statistics.mean(r["perf/update_s"] for r in recs)
+    opts = f" {' '.join(cfg.method_options)}" if cfg.method_options else ""
     row(
         "train",
-        f"cpu preset, method {method} ({cfg.num_envs}x{cfg.num_steps}, mb {cfg.minibatch_size}, "
-        f"{cfg.update_epochs} epochs), {iterations} iterations",
+        f"cpu preset, method {method}{opts} ({cfg.num_envs}x{cfg.num_steps}, mb "
+        f"{cfg.minibatch_size}, {cfg.update_epochs} epochs), {iterations} iterations",
         f"{sps:.0f} steps/s (rollout {roll:.1f} s + update {upd:.1f} s per {cfg.batch_size} steps)",
     )
     return sps
@@ -312,6 +317,7 @@ def bench_sb3(ours_sps: float | None, iterations: int, cnn_sps: float | None = N
         device="cpu",
     )
     steps = cfg.batch_size * iterations
+    torch.set_num_threads(THREADS)  # the same threads as our runs (a Trainer sets its own)
     t = time.perf_counter()
     model.learn(steps)
     sps = steps / (time.perf_counter() - t)
@@ -365,14 +371,19 @@ def main(argv: list[str] | None = None) -> int:
         default=preset_config("cpu").torch_threads,
         help="torch threads (default: the cpu preset's)",
     )
+    p.add_argument(
+        "--method-options", nargs="*", default=[], metavar="K=V",
+        help="method options of the ViTaS training runs (section train), e.g. cvae_batch=32",
+    )
     p.add_argument("--markdown", default=None, help="write the table to this file")
     p.add_argument(
         "--precision", default="auto", help="encoder precision of our runs: auto | fp32 | bf16"
     )
     add_machine_args(p)
     args = p.parse_args(argv)
-    global PRECISION
-    PRECISION = args.precision
+    global PRECISION, THREADS, METHOD_OPTIONS
+    PRECISION, THREADS = args.precision, args.threads
+    METHOD_OPTIONS = tuple(args.method_options)
     torch.set_num_threads(args.threads)
     machine = machine_line(yardstick=not args.no_yardstick, precision=args.precision)
     only = set(args.only.split(","))

@@ -336,6 +336,12 @@ def load_optimizer_state(
             f"{[len(g['params']) for g in groups]}, this model's optimizer "
             f"{[len(g['params']) for g in own]}"
         )
+    # implementation switches are this optimizer's own (a run saved with fused Adam on one
+    # device resumes on a device without it), the hyper-parameters are the checkpoint's
+    impl = ("fused", "foreach", "capturable", "differentiable")
+    groups = [
+        {**g, **{k: o[k] for k in impl if k in o}} for g, o in zip(groups, own)
+    ]
     try:
         opt.load_state_dict({"state": state, "param_groups": groups})
     except (ValueError, KeyError, RuntimeError) as e:

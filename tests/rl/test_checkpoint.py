@@ -109,6 +109,34 @@ def test_optimizer_and_module_round_trip_continue_identically(tmp_path):
     assert torch.equal(net.weight, net2.weight) and torch.equal(net.bias, net2.bias)
 
 
+@pytest.mark.parametrize("saved_fused,own_fused", [(True, None), (None, True)])
+def test_optimizer_implementation_flag_is_the_resuming_optimizers(saved_fused, own_fused):
+    # fused Adam (the trainer's default on CPU / CUDA) and the per-tensor loop are the same rule:
+    # a checkpoint of one resumes into the other, keeps the resuming optimizer's implementation
+    # and continues with the same parameters.
+    torch.manual_seed(0)
+    net = torch.nn.Linear(3, 2)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2, fused=saved_fused)
+    x = torch.randn(8, 3)
+    for _ in range(3):
+        opt.zero_grad()
+        net(x).pow(2).sum().backward()
+        opt.step()
+    ot, ojs = optimizer_state(opt)
+    ot = {k: v.clone() for k, v in ot.items()}  # as if read from a file: no shared moments
+    assert ojs["param_groups"][0]["fused"] is saved_fused
+    net2 = torch.nn.Linear(3, 2)
+    net2.load_state_dict(net.state_dict())
+    opt2 = torch.optim.Adam(net2.parameters(), lr=5.0, fused=own_fused)  # lr comes from the file
+    load_optimizer_state(opt2, ot, ojs)
+    assert opt2.param_groups[0]["fused"] is own_fused and opt2.param_groups[0]["lr"] == 1e-2
+    for n, o in ((net, opt), (net2, opt2)):
+        o.zero_grad()
+        n(x).pow(2).sum().backward()
+        o.step()
+    torch.testing.assert_close(net2.weight, net.weight, rtol=1e-6, atol=1e-7)
+
+
 def test_mismatched_module_and_optimizer_are_clear_errors():
     with pytest.raises(CheckpointError, match=r"shape of weight: checkpoint \(2, 3\) vs \(4, 3\)"):
         load_module_state(torch.nn.Linear(3, 4), torch.nn.Linear(3, 2).state_dict(), "net")
