@@ -46,7 +46,13 @@ and check the printed float32 conv yardstick: the emulation is good when it read
 (the slow machine class's range); report the machine line beside every figure measured this way.
 The line shows the usable CPUs and the torch threads, so an oversubscribed core (more threads
 than usable CPUs) is visible. ``--precision fp32`` matters because ``auto`` would still pick
-bfloat16 on the AMX CPU. No figure has been measured this way yet.
+bfloat16 on the AMX CPU.
+
+Measured (2026-12-16, AMX machine family 6 model 167, other core idle): one AMX core with one
+thread reads conv fp32 75-80 GFLOP/s and lean MuJoCo ~7300 steps/s, against 52 GFLOP/s and 1448
+steps/s on the Skylake machine (2 cores). So the emulation is OUTSIDE the 45-65 range: it is
+~1.5x too fast for the learner and ~5x too fast for the simulator, and figures measured this way
+are upper bounds for that machine class (docs/benchmarks.md scales them by the yardsticks).
 """
 
 from __future__ import annotations

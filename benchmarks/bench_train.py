@@ -9,6 +9,9 @@ Sections (each prints a table row; --markdown writes them all with the command l
   train    ViTaS training env steps/s INCLUDING updates: cpu preset (2 iterations), and the paper
            preset's update (8 minibatches of 512 over a 4096-sample rollout, i.e. 1 of its 10
            epochs, timed and extrapolated to 10 epochs); ratio to raw
+  parts    where one ViTaS minibatch update's time goes (vision / tactile encoder, CVAE, Adam),
+           and what each speed choice saves: channels-last vs planar image input, cvae_batch=32,
+           fused vs per-tensor Adam
   flops    one minibatch update (method + actor-critic, forward + backward + Adam) counted by
            torch.utils.flop_counter.FlopCounterMode, achieved FLOP/s vs a plain conv stack of
            similar FLOPs timed the same way
@@ -187,7 +190,7 @@ def _update_cost(
         "cpu", method=method_name, minibatch_size=mb, device="cpu", precision=PRECISION
     )
     method, policy = build_agent(method_name, opts, spec, adim, cfg, torch.device("cpu"))
-    opt = torch.optim.Adam([*method.parameters(), *policy.parameters()], lr=1e-4)
+    opt = torch.optim.Adam([*method.parameters(), *policy.parameters()], lr=1e-4, fused=True)  # as the trainer
     ro = _fake_rollout(spec, adim, mb)
     hp = PPOHyper(update_epochs=1, minibatch_size=mb)
     ppo_update(method, policy, opt, ro, hp, 0, torch.device("cpu"))  # warm-up
@@ -331,6 +334,65 @@ def bench_sb3(ours_sps: float | None, iterations: int, cnn_sps: float | None = N
     row("sb3", "Stable-Baselines3 PPO MultiInputPolicy", msg)
 
 
+def _median_ms(fn, reps: int) -> float:
+    for _ in range(2):
+        fn()
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return 1e3 * statistics.median(ts)
+
+
+def bench_parts(reps: int) -> None:
+    """Where one ViTaS minibatch update (cpu preset sizes, minibatch 128) goes, forward +
+    backward per part, and what each speed choice saves (same weights and inputs both ways)."""
+    spec, adim = _spec()
+    cfg = preset_config("cpu", device="cpu", precision=PRECISION, torch_threads=THREADS)
+    method, policy = build_agent("vitas", cfg.method_kwargs, spec, adim, cfg, torch.device("cpu"))
+    mb = cfg.minibatch_size
+    ro = _fake_rollout(spec, adim, mb)
+    rgb, tac = ro.obs["rgb"], ro.obs["tactile"]
+    from vitas.nets.encoders import rgb_to_float
+
+    def fwd_bwd(fn):
+        def run():
+            method.zero_grad(set_to_none=True)
+            with method.autocast():
+                out = fn()
+            out.float().sum().backward()
+        return run
+
+    x_cl = rgb_to_float(rgb)
+    x_planar = x_cl.contiguous()
+    vis, tacn = method.vision, method.tactile
+    c = torch.randn(mb, method.cvae.projector[0].in_features, requires_grad=True)
+    frame = method.current_frame({"rgb": rgb})
+    def vision(x):
+        return fwd_bwd(lambda: vis.head(vis.trunk(x).flatten(1)))
+
+    parts = {
+        "vision encoder, channels-last input (default)": vision(x_cl),
+        "vision encoder, planar input (before)": vision(x_planar),
+        "uint8 -> float conversion of the image stack": lambda: rgb_to_float(rgb),
+        "tactile encoder": fwd_bwd(lambda: tacn(tac)),
+        "CVAE, whole minibatch (default)": fwd_bwd(lambda: sum(method.cvae.losses(frame, c)[:2])),
+        "CVAE, cvae_batch=32": fwd_bwd(lambda: sum(method.cvae.losses(frame[:32], c[:32])[:2])),
+    }
+    for name, fn in parts.items():
+        row("parts", f"{name}, minibatch {mb}", f"{_median_ms(fn, reps):.1f} ms")
+    params = [*method.parameters(), *policy.parameters()]
+    for p in params:
+        p.grad = torch.randn_like(p)
+    for label, kw in (("fused (default)", {"fused": True}), ("per-tensor loop (before)", {})):
+        opt = torch.optim.Adam(params, lr=1e-9, **kw)
+        row("parts", f"Adam step, {label}, {sum(p.numel() for p in params) / 1e6:.2f}M params",
+            f"{_median_ms(opt.step, reps * 5):.1f} ms")
+    full, _ = _update_cost("vitas", cfg.method_kwargs, spec, adim, mb, reps)
+    row("parts", "the whole minibatch update (ppo_update, 1 minibatch)", f"{1e3 * full:.1f} ms")
+
+
 def bench_memory(iterations: int) -> None:
     cfg = preset_config("cpu")
     with tempfile.TemporaryDirectory() as d:
@@ -361,7 +423,7 @@ def bench_memory(iterations: int) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument(
-        "--only", default="raw,train,flops,update,sb3,memory", help="comma-separated sections"
+        "--only", default="raw,train,parts,flops,update,sb3,memory", help="comma-separated sections"
     )
     p.add_argument("--iterations", type=int, default=2, help="training iterations to time")
     p.add_argument("--reps", type=int, default=3, help="timed repeats of minibatch updates")
@@ -393,6 +455,8 @@ def main(argv: list[str] | None = None) -> int:
         ours = bench_train_cpu(args.iterations)
         row("train", "ratio to raw env throughput", f"{ours / raw:.2f}")
         bench_paper_update(raw)
+    if "parts" in only:
+        bench_parts(args.reps * 3)
     if only & {"flops", "update"}:
         bench_flops_and_update(args.reps, "flops" in only, "update" in only)
     if "sb3" in only:
