@@ -48,10 +48,11 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from vitas.device import pick_precision
 from vitas.envs.vector import make_vector_env, task_env_fns
+from vitas.nets.encoders import rgb_to_float
 from vitas.rl.agent import build_agent, env_spec
 from vitas.rl.config import preset_config
 from vitas.rl.ppo import PPOHyper, Rollout, ppo_update
-from vitas.rl.train import Trainer
+from vitas.rl.train import Trainer, _obs_buffer
 from vitas.runs import TrainingRun
 
 TASK = "insertion-easy"
@@ -354,7 +355,6 @@ def bench_parts(reps: int) -> None:
     mb = cfg.minibatch_size
     ro = _fake_rollout(spec, adim, mb)
     rgb, tac = ro.obs["rgb"], ro.obs["tactile"]
-    from vitas.nets.encoders import rgb_to_float
 
     def fwd_bwd(fn):
         def run():
@@ -364,6 +364,14 @@ def bench_parts(reps: int) -> None:
             out.float().sum().backward()
         return run
 
+    # a 1024-sample rollout buffer: the trainer's layout (vitas.rl.train._obs_buffer) and the
+    # plain [B, F, H, W, 3] one; a minibatch is a random gather from it
+    n_roll = cfg.batch_size
+    buf = _obs_buffer(n_roll, 1, "rgb", tuple(spec.rgb), torch.uint8)
+    buf.copy_(torch.randint(0, 255, buf.shape, dtype=torch.uint8).view(buf.shape))
+    buf_flat = buf.reshape(-1, *buf.shape[2:])
+    buf_planar = buf_flat.contiguous()
+    idx = torch.randperm(n_roll, generator=torch.Generator().manual_seed(0))[:mb]
     x_cl = rgb_to_float(rgb)
     x_planar = x_cl.contiguous()
     vis, tacn = method.vision, method.tactile
@@ -376,6 +384,12 @@ def bench_parts(reps: int) -> None:
         "vision encoder, channels-last input (default)": vision(x_cl),
         "vision encoder, planar input (before)": vision(x_planar),
         "uint8 -> float conversion of the image stack": lambda: rgb_to_float(rgb),
+        "gather + conversion from the trainer's rollout buffer (default)": (
+            lambda: rgb_to_float(buf_flat[idx])
+        ),
+        "gather + conversion from a [B, F, H, W, 3] buffer (before)": (
+            lambda: rgb_to_float(buf_planar[idx])
+        ),
         "tactile encoder": fwd_bwd(lambda: tacn(tac)),
         "CVAE, whole minibatch (default)": fwd_bwd(lambda: sum(method.cvae.losses(frame, c)[:2])),
         "CVAE, cvae_batch=32": fwd_bwd(lambda: sum(method.cvae.losses(frame[:32], c[:32])[:2])),

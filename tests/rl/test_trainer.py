@@ -153,3 +153,40 @@ def test_no_time_cap_trains_to_total_steps(tmp_path):
         tmp_path, _cfg(total_steps=768, max_train_minutes=None), clock=lambda t: 1e6 * t.global_step
     )
     assert [r["step"] for r in _records(run)] == [256, 512, 768] and tr.global_step == 768
+
+
+def test_rollout_keeps_the_observations_and_images_in_the_encoder_layout(monkeypatch):
+    # The rgb buffer is stored [T, N, H, W, F, 3] behind a [T, N, F, H, W, 3] view: the method
+    # must see exactly the stacked frames the environments returned, and a gathered minibatch
+    # must convert to a channels-last float tensor equal to the one from a contiguous copy.
+    from vitas.nets.encoders import rgb_to_float
+
+    cfg = _cfg(num_envs=3, num_steps=10, minibatch_size=10, env_options=("max_episode_steps=4",))
+    tr = Trainer(cfg, CPU)
+    seen = []
+    real_step = tr.envs.step
+
+    def step(action):
+        out = real_step(action)
+        seen.append({k: np.array(v) for k, v in out[0].items()})
+        return out
+
+    monkeypatch.setattr(tr.envs, "step", step)
+    try:
+        tr._start_episodes()
+        first = {k: np.array(v) for k, v in tr._obs.items()}
+        tr._rollout()
+        rgb = tr.buf_obs["rgb"]
+        assert rgb.shape == (10, 3, 4, 8, 8, 3) and not rgb.is_contiguous()
+        np.testing.assert_array_equal(rgb[0].numpy(), first["rgb"])
+        for t in range(1, 10):  # row t holds the observation returned by step t - 1
+            np.testing.assert_array_equal(rgb[t].numpy(), seen[t - 1]["rgb"])
+        flat = rgb.reshape(-1, *rgb.shape[2:])
+        assert flat.data_ptr() == rgb.data_ptr()  # flattening the rollout copies nothing
+        idx = torch.tensor([7, 0, 29, 3, 12])
+        x = rgb_to_float(flat[idx])
+        assert x.is_contiguous(memory_format=torch.channels_last)
+        torch.testing.assert_close(x, rgb_to_float(flat[idx].contiguous()), rtol=0, atol=0)
+        assert x.shape == (5, 12, 8, 8) and x.max() == 1.0  # the toy's white dot is there
+    finally:
+        tr.close()

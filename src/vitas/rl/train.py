@@ -138,7 +138,7 @@ class Trainer:
         environment dtype (rgb uint8)."""
         T, N = self.cfg.num_steps, self.cfg.num_envs
         self.buf_obs = {
-            k: torch.zeros((T, N, *sp.shape), dtype=_torch_dtype(sp.dtype))
+            k: _obs_buffer(T, N, k, sp.shape, _torch_dtype(sp.dtype))
             for k, sp in self.envs.single_observation_space.spaces.items()
         }
         self.buf_act = torch.zeros((T, N, self.action_dim))
@@ -439,6 +439,23 @@ class Trainer:
 
     def close(self) -> None:
         self.envs.close()
+
+
+def _obs_buffer(
+    T: int, N: int, key: str, shape: tuple[int, ...], dtype: torch.dtype
+) -> torch.Tensor:
+    """A zero rollout buffer [T, N, *shape] for observation ``key``.
+
+    A frame stack ``rgb`` [F, H, W, 3] is stored as [T, N, H, W, F, 3] and returned as a permuted
+    view with the logical shape [T, N, F, H, W, 3]: the values and the shape the method sees are
+    the same, but a minibatch gathered from it (``rollout.obs["rgb"][idx]``) keeps that layout, so
+    ``vitas.nets.encoders.rgb_to_float`` gets its channels-last input without a transposing copy
+    (~2x cheaper gather + conversion per minibatch; docs/benchmarks.md).
+    """
+    if key == "rgb" and len(shape) == 4 and shape[-1] == 3:
+        f, h, w, c = shape
+        return torch.zeros((T, N, h, w, f, c), dtype=dtype).permute(0, 1, 4, 2, 3, 5)
+    return torch.zeros((T, N, *shape), dtype=dtype)
 
 
 def _flat(x: torch.Tensor) -> torch.Tensor:
