@@ -37,6 +37,10 @@ def test_paper_preset_is_the_released_settings():
     )
     assert c.norm_reward and c.num_minibatches == 8 and c.norm_obs_keys == ()
     assert c.max_train_minutes is None and c.method_kwargs == {}
+    # SB3 PPO's clip_range_vf=None and VecNormalize's clip_reward=10, as the release runs them
+    assert c.clip_vloss is False and c.reward_clip == 10.0
+    cpu = preset_config("cpu")  # the main job keeps the settings of its measured runs
+    assert cpu.clip_vloss is True and cpu.reward_clip is None
 
 
 def test_default_is_cpu_preset_and_cli_overrides():
@@ -97,6 +101,8 @@ def test_help_lists_fields_with_docstrings(capsys):
         ({"hidden_sizes": ()}, "hidden_sizes"),
         ({"method_options": ("k5",)}, "not of the form key=value"),
         ({"precision": "fp16"}, "precision='fp16'"),
+        ({"reward_clip": 0.0}, "reward_clip=0.0"),
+        ({"reward_clip": float("inf")}, "reward_clip=inf"),
     ],
 )
 def test_bad_values_name_the_field(kw, msg):
@@ -170,3 +176,44 @@ def test_paper_preset_gives_every_baseline_its_paper_size():
         assert preset_config("cpu", method=name).method_kwargs == {"size": "small"}, name
     c = parse_config(["--preset", "paper", "--method", "m3l", "--method-options", "mask_ratio=0.9"])
     assert c.method_kwargs == {"size": "paper", "mask_ratio": 0.9}
+
+
+@pytest.mark.parametrize("preset", ["paper", "cpu"])
+def test_print_config_shows_the_resolved_run_and_writes_nothing(preset, tmp_path, capsys,
+                                                               monkeypatch):
+    import json
+
+    from vitas.methods.registry import list_methods, method_info
+
+    monkeypatch.chdir(tmp_path)
+    names = list_methods()
+    assert {"vitas", "m3l", "vtt"} <= set(names)
+    for name in ("vitas", "m3l"):
+        assert main(["--preset", preset, "--method", name, "--print-config",
+                     "--env-options", "noise=0.05"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        cfg = preset_config(preset, method=name)
+        assert out["train"]["preset"] == preset and out["train"]["method"] == name
+        assert out["train"]["clip_vloss"] == cfg.clip_vloss
+        assert out["train"]["reward_clip"] == cfg.reward_clip
+        assert out["train"]["minibatch_size"] == cfg.minibatch_size
+        assert "print_config" not in out["train"]
+        # method options = the registry's preset options; the config is the built method's
+        assert out["method"]["options"] == method_info(name).presets.get(preset, {})
+        for k, v in out["method"]["options"].items():
+            assert out["method"]["config"][k] == v
+        assert out["method"]["parameters"] > 0
+        # the task's options after its defaults, with the flag applied
+        assert out["env"]["options"]["noise"] == 0.05
+        assert out["env"]["options"]["image_size"] == 64 and out["env"]["action_dim"] == 3
+    assert main(["--preset", preset, "--print-config"]) == 0
+    vitas_cfg = json.loads(capsys.readouterr().out)["method"]["config"]
+    want = ("paper", "paper", 1.0, 0.1) if preset == "paper" else ("small", "small", 0.1, 0.01)
+    got = (vitas_cfg["encoder_size"], vitas_cfg["cvae_size"], vitas_cfg["lam"], vitas_cfg["mu"])
+    assert got == want and vitas_cfg["k"] == 10 and vitas_cfg["t_switch"] == 100
+    assert list(tmp_path.iterdir()) == []  # no run folder, nothing written
+
+
+def test_print_config_rejects_what_training_would_reject(capsys):
+    assert main(["--print-config", "--method-options", "k=500"]) == 2  # k > minibatch 128
+    assert "k=500" in capsys.readouterr().err

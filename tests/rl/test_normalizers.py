@@ -133,3 +133,19 @@ def test_obs_normalizer_refuses_a_state_with_other_keys():
     b = ObsNormalizer(("proprio",), {"proprio": 3})
     with pytest.raises(ValueError, match=r"keys \['rgb'\] differ from \['proprio'\]"):
         b.load_state_dict(a.state_dict())
+
+
+def test_reward_clip_is_sb3_vecnormalize_clip_reward():
+    # VecNormalize: r' = clip(r / sqrt(var(ret) + 1e-8), -clip_reward, clip_reward); the running
+    # statistics are the same with and without the clip
+    rn = RewardNormalizer(2, 0.9, clip=1.5)
+    free = RewardNormalizer(2, 0.9)
+    rewards = [np.array([10.0, -0.1]), np.array([-40.0, 0.2]), np.array([0.5, 30.0])]
+    for r in rewards:
+        done = np.array([False, False])
+        a, b = rn(r, done), free(r, done)
+        np.testing.assert_allclose(a, np.clip(b, -1.5, 1.5), rtol=1e-6)
+        assert rn.var == free.var and rn.mean == free.mean
+    assert np.abs(free(np.array([-400.0, 0.0]), np.zeros(2, bool))).max() > 1.5  # it did clip
+    with pytest.raises(ValueError, match="reward clip=0"):
+        RewardNormalizer(1, 0.9, clip=0)

@@ -78,7 +78,8 @@ class TrainConfig:
     clip_coef: float = 0.2
     """surrogate clipping coefficient epsilon"""
     clip_vloss: bool = True
-    """clip the value loss around the rollout's values (cleanrl/PPO2 style); False: plain MSE"""
+    """clip the value loss around the rollout's values (cleanrl/PPO2 style); False: plain MSE
+    (the paper preset: the released code's SB3 PPO has clip_range_vf=None)"""
     ent_coef: float = 0.0
     """entropy bonus coefficient"""
     vf_coef: float = 0.5
@@ -92,6 +93,9 @@ class TrainConfig:
     """normalise advantages per minibatch"""
     norm_reward: bool = True
     """divide rewards by a running std of the discounted return (as gymnasium NormalizeReward)"""
+    reward_clip: float | None = None
+    """clip the normalised rewards to [-reward_clip, reward_clip] (SB3 VecNormalize: 10, the
+    paper preset); None: no clipping"""
     norm_obs_keys: tuple[str, ...] = ("proprio",)
     """observation keys normalised by running mean/std before the method: () or (proprio,)
     (the released code normalises none)"""
@@ -129,6 +133,9 @@ class TrainConfig:
     the trained stochastic policy (as cleanrl's evaluation does)"""
     progress: bool = True
     """show a progress bar"""
+    print_config: bool = False
+    """print the fully resolved configuration as JSON (these fields after the preset, the
+    method's options and its whole config, the task's options) and exit without training"""
 
     def __post_init__(self) -> None:
         def need(cond: bool, name: str, allowed: str) -> None:
@@ -161,6 +168,13 @@ class TrainConfig:
         need(self.max_grad_norm > 0, "max_grad_norm", "> 0")
         need(self.grad_clip in ("per_module", "global"), "grad_clip", "per_module | global")
         need(self.target_kl is None or self.target_kl > 0, "target_kl", "None or > 0")
+        need(
+            self.reward_clip is None
+            or (isinstance(self.reward_clip, (int, float)) and math.isfinite(self.reward_clip)
+                and self.reward_clip > 0),
+            "reward_clip",
+            "None or a finite float > 0",
+        )
         need(math.isfinite(self.log_std_init), "log_std_init", "a finite float")
         need(
             len(self.hidden_sizes) >= 1 and all(h >= 1 for h in self.hidden_sizes),
@@ -242,7 +256,8 @@ _PAPER: dict[str, Any] = {
     "total_steps": 3_000_000,
     "frame_stack": 4,
     "norm_reward": True,
-    "clip_vloss": True,
+    "reward_clip": 10.0,  # SB3 VecNormalize(clip_reward=10.0), the release's reward normaliser
+    "clip_vloss": False,  # SB3 PPO(clip_range_vf=None): no value clipping in the release
     "anneal_lr": False,
     "vector": "async",
     "checkpoint_every": 100_000,
@@ -268,6 +283,10 @@ _CPU = {
     "log_std_init": -0.5,
     "norm_obs_keys": ("proprio",),
     "max_train_minutes": 13.5,
+    # kept from before the paper preset followed the release here: the main job's measured
+    # runs (docs/training.md) used value clipping and unclipped normalised rewards
+    "clip_vloss": True,
+    "reward_clip": None,
 }
 
 PRESETS: dict[str, dict[str, Any]] = {"paper": _PAPER, "cpu": _CPU}

@@ -135,11 +135,17 @@ class RewardNormalizer:
     """Scale rewards by the running std of each env's discounted return (NormalizeReward).
 
     ret <- gamma * ret + r;  update mean/var with ret;  r' = r / sqrt(var + eps);  ret <- 0 at
-    episode ends. The state is plain floats (saved as JSON in checkpoints).
+    episode ends. ``clip``: r' is clipped to [-clip, clip] (SB3 VecNormalize's ``clip_reward``,
+    10 there; None: no clipping, as gymnasium NormalizeReward). The state is plain floats
+    (saved as JSON in checkpoints).
     """
 
-    def __init__(self, num_envs: int, gamma: float, eps: float = 1e-8) -> None:
-        self.gamma, self.eps = gamma, eps
+    def __init__(
+        self, num_envs: int, gamma: float, eps: float = 1e-8, clip: float | None = None
+    ) -> None:
+        if clip is not None and not clip > 0:
+            raise ValueError(f"reward clip={clip!r} is invalid; allowed: None or > 0")
+        self.gamma, self.eps, self.clip = gamma, eps, clip
         self.returns = np.zeros(num_envs, np.float64)
         self.mean, self.var, self.count = 0.0, 1.0, 1e-4
 
@@ -154,6 +160,8 @@ class RewardNormalizer:
         self.returns = self.returns * self.gamma + rewards
         self._update(self.returns)
         out = rewards / math.sqrt(self.var + self.eps)
+        if self.clip is not None:
+            out = np.clip(out, -self.clip, self.clip)
         self.returns[dones.astype(bool)] = 0.0
         return out.astype(np.float32)
 

@@ -49,7 +49,9 @@ from vitas.checkpoint import (
 )
 from vitas.config import run_command
 from vitas.device import pick_device
+from vitas.envs.registry import resolve_options
 from vitas.envs.vector import count_env_errors, make_vector_env, task_env_fns
+from vitas.methods.registry import build_method
 from vitas.rl.agent import build_agent, env_spec, make_obs_normalizer, obs_to_torch, seed_everything
 from vitas.rl.config import TrainConfig, parse_config, parse_resume
 from vitas.rl.evaluate import evaluate_checkpoint
@@ -104,7 +106,7 @@ class Trainer:
             params, lr=cfg.learning_rate, eps=cfg.adam_eps, fused=fused or None
         )
         self.perm_gen = torch.Generator().manual_seed(cfg.seed)
-        self.reward_norm = RewardNormalizer(cfg.num_envs, cfg.gamma)
+        self.reward_norm = RewardNormalizer(cfg.num_envs, cfg.gamma, clip=cfg.reward_clip)
         self.obs_norm = make_obs_normalizer(cfg, self.spec)
         self.hp = PPOHyper(
             update_epochs=cfg.update_epochs,
@@ -524,6 +526,38 @@ def _open_run(cfg: TrainConfig, trainer: Trainer, resume_dir: Path | None) -> Tr
     return run
 
 
+def resolved_config(cfg: TrainConfig) -> dict[str, Any]:
+    """What a run of ``cfg`` would train, fully resolved (``vitas train --print-config``): the
+    TrainConfig fields after the preset and the flags, the method's options (preset + flags)
+    and its whole config as built for this task's observations, and the task's options after
+    its defaults. Builds one environment and the method (validating both); trains nothing."""
+    envs = make_vector_env(
+        task_env_fns(cfg.task, 1, cfg.seed, cfg.frame_stack, cfg.env_kwargs), "sync"
+    )
+    try:
+        spec, action_dim = env_spec(envs)
+    finally:
+        envs.close()
+    method = build_method(cfg.method, spec, **cfg.method_kwargs)
+    method.check_minibatch_size(cfg.minibatch_size)
+    train = {k: v for k, v in cfg.to_dict().items() if k != "print_config"}
+    return {
+        "train": train,
+        "method": {
+            "name": cfg.method,
+            "options": cfg.method_kwargs,
+            "config": method.config_dict(),
+            "parameters": sum(p.numel() for p in method.parameters()),
+        },
+        "env": {
+            "task": cfg.task,
+            "options": resolve_options(cfg.task, **cfg.env_kwargs),
+            "observation_spec": asdict(spec),
+            "action_dim": action_dim,
+        },
+    }
+
+
 def run_training(cfg: TrainConfig, resume_dir: Path | None = None) -> int:
     """Train (a new run, or continue ``resume_dir``), plot, evaluate; prints the summary."""
     device = pick_device(cfg.device)
@@ -582,7 +616,11 @@ def main(argv: list[str] | None = None) -> int:
             args = parse_resume(argv)
             cfg = args.apply(RunFolder.open(args.resume).read_config())
             return run_training(cfg, resume_dir=Path(args.resume))
-        return run_training(parse_config(argv))
+        cfg = parse_config(argv)
+        if cfg.print_config:
+            print(json.dumps(resolved_config(cfg), indent=2))
+            return 0
+        return run_training(cfg)
 
     return run_command(
         "vitas train", body, resume_hint=f"`{RESUME} RUN_DIR` continues from the last checkpoint"
