@@ -264,3 +264,28 @@ def test_dataset_windows_and_edge_padding(tmp_path):
     assert len(sub) == 9 - 4 + 2 + 1 + 1 and sub[0]["episode"] == 1
     with pytest.raises(DemoDataError, match="rgb_side"):
         DemoSequenceDataset(open_demos(tmp_path / "d.zarr"), ("rgb_side",))
+
+
+def test_epoch_order_segments_are_consecutive_windows_of_one_episode():
+    from vitas.il.data import epoch_order, sequence_starts
+
+    index = sequence_starts(np.array([7, 12, 5]), horizon=4, pad_before=1, pad_after=3)
+    n = len(index)
+    rng = np.random.default_rng([0, 0])
+    # default: exactly the permutation the trainer drew before
+    assert np.array_equal(epoch_order(index, rng), np.random.default_rng([0, 0]).permutation(n))
+    order = epoch_order(index, np.random.default_rng(1), segment_length=4)
+    assert sorted(order.tolist()) == list(range(n))  # every window once
+    # cut the order back into its segments: each is consecutive windows of one episode
+    k, segs = 0, []
+    while k < n:
+        ep, run = index[order[k], 0], [order[k]]
+        while k + len(run) < n and len(run) < 4 and order[k + len(run)] == run[-1] + 1 \
+                and index[order[k + len(run)], 0] == ep:
+            run.append(order[k + len(run)])
+        segs.append(run)
+        k += len(run)
+    for run in segs:
+        assert len({int(index[i, 0]) for i in run}) == 1
+        assert np.array_equal(index[run, 1], index[run[0], 1] + np.arange(len(run)))
+    assert max(len(r) for r in segs) == 4

@@ -85,7 +85,9 @@ def test_every_method_fulfils_the_contract(name):
     cfg = m.config_dict()
     again = build_method(name, GRIPPER, **json.loads(json.dumps(cfg)))
     assert again.config_dict() == cfg and again.feature_dim == m.feature_dim
-    m.check_minibatch_size(B)
+    seg = m.minibatch_segment()  # 0, or the trajectory-segment length its minibatches need
+    assert isinstance(seg, int) and seg >= 0
+    m.check_minibatch_size(B * seg if seg else B)
     with pytest.raises(ValueError):
         m.check_minibatch_size(0)
 

@@ -317,6 +317,29 @@ def sequence_starts(lengths: np.ndarray, horizon: int, pad_before: int, pad_afte
     return np.asarray(out, dtype=np.int64).reshape(-1, 2)
 
 
+def epoch_order(
+    index: np.ndarray, rng: np.random.Generator, segment_length: int = 0
+) -> np.ndarray:
+    """The order of one epoch over the windows ``index`` ([N, 2] (episode, start), sorted by
+    episode then start, as ``sequence_starts`` returns them).
+
+    ``segment_length`` 0: a random permutation. L > 0 (the time-contrastive ablation,
+    ``Method.minibatch_segment``): runs of L consecutive windows of one episode, shuffled and
+    concatenated, so that a batch holds each window's temporal neighbours.
+    """
+    n = len(index)
+    if segment_length <= 0:
+        return rng.permutation(n)
+    ep = index[:, 0]
+    cut = np.flatnonzero(np.diff(ep)) + 1  # where a new episode starts
+    segs = [
+        run[s : s + segment_length]
+        for run in np.split(np.arange(n), cut)
+        for s in range(0, len(run), segment_length)
+    ]
+    return np.concatenate([segs[i] for i in rng.permutation(len(segs))])
+
+
 class DemoSequenceDataset(torch.utils.data.Dataset):
     """(observation window, action sequence) samples from a DemoBuffer, held in memory.
 

@@ -57,7 +57,7 @@ from vitas.config import (
     run_command,
 )
 from vitas.device import pick_device
-from vitas.il.data import IMAGE_KEYS, DemoSequenceDataset, open_demos
+from vitas.il.data import IMAGE_KEYS, DemoSequenceDataset, epoch_order, open_demos
 from vitas.il.policy import (
     POLICY_KIND,
     DiffusionPolicy,
@@ -246,7 +246,11 @@ class ILTrainer:
     # -- data order: a pure function of (seed, epoch) so resume lands on the same batch ----------
     def batch(self, update: int) -> dict[str, Any]:
         epoch, b = divmod(update, self.batches_per_epoch)
-        perm = np.random.default_rng([self.cfg.seed, epoch]).permutation(len(self.dataset))
+        perm = epoch_order(
+            self.dataset.index,
+            np.random.default_rng([self.cfg.seed, epoch]),
+            self.policy.method.minibatch_segment(),  # >0: the time-contrastive ablation
+        )
         idx = perm[b * self.batch_size : (b + 1) * self.batch_size]
         return torch.utils.data.default_collate([self.dataset[int(i)] for i in idx])
 

@@ -106,6 +106,13 @@ class Method(nn.Module):
         """JSON-serialisable constructor arguments (saved in run folders / checkpoints)."""
         return {}
 
+    def minibatch_segment(self) -> int:
+        """Length of the contiguous trajectory segments (one environment, consecutive steps)
+        that trainers must build this method's minibatches from; 0 (the default): any samples
+        (PPO shuffles them). The time-contrastive ablation needs its temporal neighbours in the
+        same minibatch."""
+        return 0
+
     def check_minibatch_size(self, minibatch_size: int) -> None:
         """Raise ValueError if this method cannot train on minibatches of ``minibatch_size``
         samples (e.g. ViTaS needs K <= minibatch size). Trainers call it before training."""

@@ -85,6 +85,10 @@ class ViTaSConfig:
     """append the flattened proprioception to the policy feature when the task has it"""
     tc_window: int = 2
     """time-contrastive ablation: positives within +-tc_window steps of the same episode"""
+    tc_segment: int = 16
+    """time-contrastive ablation: trainers build its minibatches from contiguous trajectory
+    segments of this many steps (``Method.minibatch_segment``), so that the neighbours of every
+    sample away from a segment's ends are in its minibatch; must divide the minibatch size"""
     projection: bool = True
     """contrast per-modality projections g(x) = BatchNorm(Linear(x)) of the embeddings instead
     of the raw embeddings (SimCLR-style head; removes the batch's common mode, without which
@@ -103,6 +107,7 @@ class ViTaSConfig:
         check_choice("variant", self.variant, VARIANTS)
         check_int("cvae_batch", self.cvae_batch, lo=0)  # 0: the whole minibatch
         check_int("tc_window", self.tc_window, lo=0)
+        check_int("tc_segment", self.tc_segment, lo=1)
         for flag in ("use_tactile", "unified", "use_cvae", "use_proprio", "projection"):
             check(isinstance(getattr(self, flag), bool), flag, getattr(self, flag), "true | false")
         if self.unified and not self.use_tactile:
@@ -269,12 +274,24 @@ class ViTaSRepresentation(Method):
     def config_dict(self) -> dict[str, Any]:
         return asdict(self.config)
 
+    def minibatch_segment(self) -> int:
+        """``tc_segment`` for the time-contrastive variant (its positives are temporal
+        neighbours), 0 for every other variant (shuffled samples)."""
+        uses_time = self.contrastive and self.config.variant == "time"
+        return self.config.tc_segment if uses_time else 0
+
     def check_minibatch_size(self, minibatch_size: int) -> None:
         super().check_minibatch_size(minibatch_size)
         if self.config.k > minibatch_size:
             raise ValueError(
                 f"method option k={self.config.k} (positives per sample) is larger than "
                 f"minibatch_size={minibatch_size}; allowed: k <= minibatch_size"
+            )
+        seg = self.minibatch_segment()
+        if seg and minibatch_size % seg:
+            raise ValueError(
+                f"method option tc_segment={seg} does not divide minibatch_size="
+                f"{minibatch_size}; allowed: a divisor of the minibatch size"
             )
 
 

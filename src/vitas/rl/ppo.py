@@ -265,6 +265,7 @@ class PPOHyper:
     max_grad_norm: float = 0.5
     target_kl: float | None = None
     grad_clip: str = "per_module"  # "per_module" | "global" (see ppo_update)
+    segment_length: int = 0  # Method.minibatch_segment(): 0 shuffled samples, L > 0 segments
 
 
 @dataclass
@@ -272,7 +273,8 @@ class Rollout:
     """One rollout, flattened to B = T x N samples (on CPU; images stay uint8).
 
     obs: {key: [B, ...]}; actions [B, A] (unclipped); logprobs, values, advantages, returns [B];
-    env_index, time_step, episode_id [B] long (for BatchInfo).
+    env_index, time_step, episode_id [B] long (for BatchInfo). ``num_envs``: N, the samples
+    are ordered t * N + n (rollout step t, environment n).
     """
 
     obs: dict[str, Tensor]
@@ -284,10 +286,40 @@ class Rollout:
     env_index: Tensor
     time_step: Tensor
     episode_id: Tensor
+    num_envs: int = 1
 
     @property
     def size(self) -> int:
         return self.actions.shape[0]
+
+
+def minibatch_indices(
+    n: int, minibatch_size: int, generator: torch.Generator | None = None,
+    num_envs: int = 1, segment_length: int = 0,
+) -> list[Tensor]:
+    """The sample indices of one epoch's minibatches (``minibatch_size`` each; a last partial
+    minibatch is dropped).
+
+    ``segment_length`` 0: a random permutation of the ``n`` samples. L > 0: the rollout of
+    T = n / num_envs steps of ``num_envs`` environments (sample t * N + e) is cut into segments of
+    L consecutive steps of one environment (a last shorter one where L does not divide T), the
+    segments are shuffled and concatenated, so a minibatch holds whole segments when L divides
+    the minibatch size (the time-contrastive ablation's temporal neighbours).
+    """
+    if segment_length <= 0:
+        perm = torch.randperm(n, generator=generator)
+    else:
+        if num_envs < 1 or n % num_envs:
+            raise ValueError(f"{n} samples are not a rollout of num_envs={num_envs} environments")
+        steps = torch.arange(n // num_envs) * num_envs
+        segs = [
+            steps[s : s + segment_length] + e
+            for e in range(num_envs)
+            for s in range(0, len(steps), segment_length)
+        ]
+        order = torch.randperm(len(segs), generator=generator)
+        perm = torch.cat([segs[i] for i in order.tolist()])
+    return [perm[s : s + minibatch_size] for s in range(0, n - minibatch_size + 1, minibatch_size)]
 
 
 def _check_finite(name: str, value: Tensor, update_index: int) -> None:
@@ -332,9 +364,8 @@ def ppo_update(
     clipfracs: list[float] = []
     approx_kl = torch.zeros(())
     for _epoch in range(hp.update_epochs):
-        perm = torch.randperm(n, generator=generator)
-        for start in range(0, n - mb + 1, mb):
-            idx = perm[start : start + mb]
+        batches = minibatch_indices(n, mb, generator, rollout.num_envs, hp.segment_length)
+        for idx in batches:
             update_index += 1
             obs = {k: v[idx].to(device, non_blocking=True) for k, v in rollout.obs.items()}
             info = BatchInfo(

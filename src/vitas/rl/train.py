@@ -119,6 +119,7 @@ class Trainer:
             max_grad_norm=cfg.max_grad_norm,
             target_kl=cfg.target_kl,
             grad_clip=cfg.grad_clip,
+            segment_length=self.method.minibatch_segment(),
         )
         n = cfg.num_envs
         self.global_step = 0
@@ -319,6 +320,7 @@ class Trainer:
             env_index=_flat(self.buf_env),
             time_step=_flat(self.buf_tstep),
             episode_id=_flat(self.buf_epid),
+            num_envs=cfg.num_envs,
         )
 
     def _step(self, t: int) -> None:
