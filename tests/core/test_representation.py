@@ -101,9 +101,16 @@ def test_ablations_change_what_they_say():
     assert no_t.feature_dim == 128 + 10
     assert build_method("vitas-no-cvae", SPEC).cvae is None
     assert "loss_con" not in build_method("vitas-no-contrastive", SPEC)(batch(), BatchInfo()).losses
+    shared = build_method("vitas-shared-encoder", SPEC, encoder_size="small")
+    assert shared.vision is None and shared.shared_encoder is not None
+    assert shared(batch(), BatchInfo()).features.shape == (12, 266)
+    # ablation U as the paper defines it: one encoder on the stacked inputs, one embedding,
+    # no contrastive term (nothing to contrast), the CVAE conditioned on that embedding
     uni = build_method("vitas-unified", SPEC, encoder_size="small")
-    assert uni.vision is None and uni.unified_encoder is not None
-    assert uni(batch(), BatchInfo()).features.shape == (12, 266)
+    assert uni.vision is None and uni.tactile is None and uni.fusion_encoder is not None
+    out = uni(batch(), BatchInfo())
+    assert out.features.shape == (12, 128 + 10) and set(out.losses) == {"loss_recon", "loss_kl"}
+    assert uni.cvae.projector[0].in_features == 128
 
 
 def test_time_contrastive_positives_are_temporal_neighbours():
@@ -295,3 +302,16 @@ def test_no_tactile_cvae_is_conditioned_on_vision_only():
     assert "retrieval_v2t_top1" not in out.metrics and rep.reconstruct(obs).shape == (4, 3, 64, 64)
     with pytest.raises(ValueError, match=r"^no tactile embedding \(use_tactile=False\)$"):
         rep.contrastive_embeddings(obs)
+
+
+def test_legacy_unified_flag_is_the_shared_encoder():
+    # configs saved before the paper's ablation U existed said unified=True for the weight-shared
+    # two-branch encoder: they still build it, and a contradiction is a clear error
+    old = build_method("vitas", SPEC, encoder_size="small", unified=True)
+    assert old.shared_encoder is not None and old.config.encoder == "shared"
+    assert old.config_dict()["unified"] is True
+    assert build_method("vitas", SPEC, encoder_size="small").config_dict()["unified"] is False
+    with pytest.raises(ValueError, match="contradicts encoder='fused'"):
+        build_method("vitas-unified", SPEC, unified=True)
+    with pytest.raises(ValueError, match="encoder='bogus'"):
+        build_method("vitas", SPEC, encoder="bogus")

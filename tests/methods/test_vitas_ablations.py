@@ -66,7 +66,8 @@ EXPECTED = {
     "vitas-released": ({"loss_con", "loss_recon", "loss_kl"}, {"vision", "tactile", "cvae"}),
     "vitas-intra": ({"loss_con", "loss_recon", "loss_kl"}, {"vision", "tactile", "cvae"}),
     "vitas-no-tactile": ({"loss_recon", "loss_kl"}, {"vision", "cvae"}),
-    "vitas-unified": ({"loss_con", "loss_recon", "loss_kl"}, {"unified_encoder", "cvae"}),
+    "vitas-unified": ({"loss_recon", "loss_kl"}, {"fusion_encoder", "cvae"}),
+    "vitas-shared-encoder": ({"loss_con", "loss_recon", "loss_kl"}, {"shared_encoder", "cvae"}),
     "vitas-no-contrastive": ({"loss_recon", "loss_kl"}, {"vision", "tactile", "cvae"}),
     "vitas-no-cvae": ({"loss_con"}, {"vision", "tactile"}),
     "vitas-time-contrastive": (
@@ -82,8 +83,8 @@ def test_every_vitas_family_method_is_covered():
     fam = {n for n in fam if method_info(n).build.__module__ == "vitas.methods.vitas"}  # no plugins
     assert fam == set(EXPECTED)
     assert {n for n in EXPECTED if method_info(n).family == "ablation"} == {
-        "vitas-no-tactile", "vitas-unified", "vitas-no-contrastive", "vitas-no-cvae",
-        "vitas-time-contrastive",
+        "vitas-no-tactile", "vitas-unified", "vitas-shared-encoder", "vitas-no-contrastive",
+        "vitas-no-cvae", "vitas-time-contrastive",
     }
 
 
@@ -119,14 +120,16 @@ def test_preset_builds_with_its_losses(name, spec_name):
     m = build_method(name, spec, **SMALL)
     losses, modules = EXPECTED[name]
     present = {
-        n for n in ("vision", "tactile", "unified_encoder", "cvae") if getattr(m, n) is not None
+        n
+        for n in ("vision", "tactile", "shared_encoder", "fusion_encoder", "cvae")
+        if getattr(m, n) is not None
     }
     assert present == modules
     b = 12
     obs = make_obs(spec, b)
     out = m(obs, make_info(b))
     assert out.features.shape == (b, m.feature_dim)
-    n_mod = 1 if name == "vitas-no-tactile" else 2
+    n_mod = 1 if name in ("vitas-no-tactile", "vitas-unified") else 2
     assert m.feature_dim == n_mod * m.config.embed_dim + spec.proprio[0] * spec.proprio[1]
     assert set(out.losses) == losses
     assert all(torch.isfinite(v) for v in out.losses.values())
@@ -162,11 +165,11 @@ def test_released_variant_trains_both_encoders_every_update():
         )
 
 
-def test_unified_contrastive_term_trains_the_shared_encoder():
+def test_shared_encoder_contrastive_term_trains_the_shared_encoder():
     torch.manual_seed(0)
-    m = build_method("vitas-unified", SPECS["gripper"], **SMALL)
+    m = build_method("vitas-shared-encoder", SPECS["gripper"], **SMALL)
     m(make_obs(SPECS["gripper"], 12), make_info(12)).losses["loss_con"].backward()
-    assert _modules_with_grad(m) == {"unified_encoder"} | _head(
+    assert _modules_with_grad(m) == {"shared_encoder"} | _head(
         m, "proj_t"
     )  # phase 1: the touch side
 

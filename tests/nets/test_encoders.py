@@ -16,7 +16,8 @@ from torch import nn
 from vitas.nets.encoders import (
     SIZES,
     TactileEncoder,
-    UnifiedEncoder,
+    EarlyFusionEncoder,
+    SharedEncoder,
     VisionEncoder,
     get_size,
     rgb_to_float,
@@ -148,9 +149,9 @@ def test_tactile_encoder_bad_construction():
             TactileEncoder(frames=1, pads=pads, channels=channels, height=8, width=8)
 
 
-def test_unified_encoder_pads_channels_and_resizes():
+def test_shared_encoder_pads_channels_and_resizes():
     torch.manual_seed(0)
-    enc = UnifiedEncoder(frames=2, image_size=16, pads=2, channels=2, embed_dim=5, size="small")
+    enc = SharedEncoder(frames=2, image_size=16, pads=2, channels=2, embed_dim=5, size="small")
     rgb = torch.randint(0, 256, (2, 2, 16, 16, 3), dtype=torch.uint8)
     tac = torch.rand(2, 2, 4, 8, 8)
     with torch.no_grad():
@@ -169,16 +170,46 @@ def test_unified_encoder_pads_channels_and_resizes():
     # the shared encoder is the requested size preset
     assert enc.enc.trunk[0].out_channels == SIZES["small"].channels[0]
     with pytest.raises(ValueError, match="<= 3 tactile channels"):
-        UnifiedEncoder(frames=1, image_size=16, pads=1, channels=4, embed_dim=4, size="small")
+        SharedEncoder(frames=1, image_size=16, pads=1, channels=4, embed_dim=4, size="small")
 
 
-def test_unified_encoder_with_three_channels_needs_no_padding():
+def test_shared_encoder_with_three_channels_needs_no_padding():
     torch.manual_seed(0)
-    enc = UnifiedEncoder(frames=1, image_size=8, pads=1, channels=3, embed_dim=4, size="small")
+    enc = SharedEncoder(frames=1, image_size=8, pads=1, channels=3, embed_dim=4, size="small")
     tac = torch.rand(2, 1, 3, 8, 8)
     with torch.no_grad():
         _, t = enc(torch.zeros(2, 1, 8, 8, 3, dtype=torch.uint8), tac)
         torch.testing.assert_close(t, enc.enc.head(enc.enc.trunk(tac[:, 0]).flatten(1)))
+
+
+def test_early_fusion_encoder_stacks_resampled_touch_on_the_image_channels():
+    # ablation U: input channels = F*3 image channels (f*3 + c) then F*P*C touch channels
+    # (F*3 + f*P*C + j), the touch bilinearly resampled from 8x8 to the 16x16 image grid
+    torch.manual_seed(0)
+    enc = EarlyFusionEncoder(frames=2, image_size=16, pads=2, channels=3, embed_dim=5, size="small")
+    rgb = coded((3, 2, 16, 16, 3)).remainder(256).to(torch.uint8)
+    tac = torch.rand(3, 2, 6, 8, 8)
+    x = enc.fuse(rgb, tac)
+    assert x.shape == (3, 2 * 3 + 2 * 6, 16, 16)
+    assert x.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(x[:, :6], rgb_to_float(rgb), rtol=0, atol=0)
+    for f in range(2):
+        for j in range(6):
+            want = torch.nn.functional.interpolate(
+                tac[:, f, j][:, None], size=(16, 16), mode="bilinear", align_corners=False
+            )[:, 0]
+            torch.testing.assert_close(x[:, 6 + f * 6 + j], want)
+    # a constant touch map resamples to the same constant
+    flat = enc.fuse(rgb, torch.full((3, 2, 6, 8, 8), 0.25))[:, 6:]
+    torch.testing.assert_close(flat, torch.full_like(flat, 0.25))
+    # one encoder: its first conv reads all 18 channels, and touch changes the embedding
+    assert enc.enc.trunk[0].in_channels == 18
+    with torch.no_grad():
+        e = enc(rgb, tac)
+        assert e.shape == (3, 5)
+        assert not torch.allclose(e, enc(rgb, tac + 1.0))
+    with pytest.raises(ValueError, match="tactile must have shape"):
+        enc.fuse(rgb, torch.rand(3, 2, 4, 8, 8))
 
 
 def test_from_spec():

@@ -41,10 +41,17 @@ from vitas.config import check, check_choice, check_float, check_int
 from vitas.losses import multi_positive_nce, phase, soft_fusion_contrastive
 from vitas.methods.base import BatchInfo, Method, MethodEntry, MethodOutput
 from vitas.nets.cvae import CVAE, CVAE_SIZES
-from vitas.nets.encoders import SIZES, TactileEncoder, UnifiedEncoder, VisionEncoder
+from vitas.nets.encoders import (
+    SIZES,
+    EarlyFusionEncoder,
+    SharedEncoder,
+    TactileEncoder,
+    VisionEncoder,
+)
 from vitas.spec import ObsSpec
 
 VARIANTS = ("paper", "intra", "released", "time")
+ENCODERS = ("separate", "shared", "fused")
 
 
 @dataclass
@@ -73,8 +80,14 @@ class ViTaSConfig:
     """contrastive variant: 'paper', 'intra', 'released' or 'time' (see module docstring)"""
     use_tactile: bool = True
     """False = ablation TA: no tactile input, image encoder only (and no contrastive term)"""
+    encoder: str = "separate"
+    """'separate': a vision and a tactile encoder (the paper's method); 'fused': ablation U as
+    the paper defines it, touch resampled to the image grid and stacked with the image channels,
+    ONE encoder and ONE embedding (so there is no second modality to contrast: L_CON is off and
+    the CVAE conditions on that embedding); 'shared': one set of encoder weights applied to image
+    and touch separately (two embeddings, L_CON on)"""
     unified: bool = False
-    """True = ablation U: one shared encoder for image and touch"""
+    """legacy spelling of encoder='shared' (configs saved before 2026-12-16); keep it False"""
     use_cvae: bool = True
     """False = ablation C: no CVAE"""
     cvae_batch: int = 0
@@ -107,11 +120,20 @@ class ViTaSConfig:
         check_choice("variant", self.variant, VARIANTS)
         check_int("cvae_batch", self.cvae_batch, lo=0)  # 0: the whole minibatch
         check_int("tc_window", self.tc_window, lo=0)
+        check_choice("encoder", self.encoder, ENCODERS)
         check_int("tc_segment", self.tc_segment, lo=1)
         for flag in ("use_tactile", "unified", "use_cvae", "use_proprio", "projection"):
             check(isinstance(getattr(self, flag), bool), flag, getattr(self, flag), "true | false")
-        if self.unified and not self.use_tactile:
-            raise ValueError("unified=True needs use_tactile=True")
+        if self.unified:  # legacy spelling of the weight-shared two-branch encoder
+            if self.encoder not in ("separate", "shared"):
+                raise ValueError(
+                    f"unified=True (the legacy name of encoder='shared') contradicts "
+                    f"encoder={self.encoder!r}; allowed: drop unified, or encoder='shared'"
+                )
+            self.encoder = "shared"
+        self.unified = self.encoder == "shared"
+        if self.encoder != "separate" and not self.use_tactile:
+            raise ValueError(f"encoder={self.encoder!r} needs use_tactile=True")
 
 
 class ViTaSRepresentation(Method):
@@ -129,21 +151,25 @@ class ViTaSRepresentation(Method):
             raise ValueError("ViTaS needs a 'tactile' observation (or use_tactile=False)")
         f, h, w, _ = spec.rgb
         d = cfg.embed_dim
-        self.unified_encoder: UnifiedEncoder | None = None
+        self.shared_encoder: SharedEncoder | None = None
+        self.fusion_encoder: EarlyFusionEncoder | None = None
         self.vision: VisionEncoder | None = None
         self.tactile: TactileEncoder | None = None
-        if cfg.unified:
+        if cfg.encoder != "separate":
             assert spec.tactile is not None
             if h != w:
                 raise ValueError(f"rgb frames must be square, got {h}x{w}")
-            self.unified_encoder = UnifiedEncoder(
-                f, h, spec.tactile_pads, spec.tactile_channels, d, cfg.encoder_size
-            )
+            kind = SharedEncoder if cfg.encoder == "shared" else EarlyFusionEncoder
+            enc = kind(f, h, spec.tactile_pads, spec.tactile_channels, d, cfg.encoder_size)
+            if cfg.encoder == "shared":
+                self.shared_encoder = enc
+            else:
+                self.fusion_encoder = enc
         else:
             self.vision = VisionEncoder.from_spec(spec, d, cfg.encoder_size)
             if cfg.use_tactile:
                 self.tactile = TactileEncoder.from_spec(spec, d, cfg.encoder_size)
-        n_mod = 2 if cfg.use_tactile else 1
+        n_mod = 2 if (cfg.use_tactile and cfg.encoder != "fused") else 1  # embeddings
         self.proprio_dim = (
             spec.proprio[0] * spec.proprio[1] if (cfg.use_proprio and spec.proprio) else 0
         )
@@ -151,7 +177,7 @@ class ViTaSRepresentation(Method):
         self.cvae = (
             CVAE(n_mod * d, h, cfg.latent_dim, size=cfg.cvae_size) if cfg.use_cvae else None
         )
-        self.contrastive = cfg.lam > 0 and cfg.use_tactile
+        self.contrastive = cfg.lam > 0 and n_mod == 2  # two embeddings to contrast
         # contrastive projection heads (one per modality; each belongs to its modality's side,
         # so a frozen phase freezes its head too). Not used for the policy features.
         self.proj_v: nn.Module = nn.Identity()
@@ -162,10 +188,13 @@ class ViTaSRepresentation(Method):
 
     # -- encoders -------------------------------------------------------------------------------
     def embed(self, obs: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
-        """Modality embeddings: vision [B, D] and tactile [B, D] (None without touch)."""
+        """Modality embeddings: vision [B, D] and tactile [B, D] (None without touch, and for
+        encoder='fused', whose one embedding of both modalities is returned first)."""
         with self.autocast():  # bfloat16 convs/linears when a compute dtype is set; else a no-op
-            if self.unified_encoder is not None:
-                v, t = self.unified_encoder(obs["rgb"], obs["tactile"])
+            if self.fusion_encoder is not None:
+                v, t = self.fusion_encoder(obs["rgb"], obs["tactile"]), None
+            elif self.shared_encoder is not None:
+                v, t = self.shared_encoder(obs["rgb"], obs["tactile"])
             else:
                 assert self.vision is not None
                 v = self.vision(obs["rgb"])
@@ -321,8 +350,12 @@ _VARIANTS: dict[str, tuple[dict[str, Any], str, str, str, dict[str, Any]]] = {
                     "ViTaS with Eq. (1) read literally (intra-modal logits, CoCLR-style)", "Eq. (1)", _CPU),
     "vitas-no-tactile": ({"use_tactile": False}, "ablation",
                          "ablation TA: no tactile input, image encoder only", "Table V, TA", _CPU),
-    "vitas-unified": ({"unified": True}, "ablation",
-                      "ablation U: one shared encoder for image and touch", "Table V, U", _CPU),
+    "vitas-unified": ({"encoder": "fused"}, "ablation",
+                      "ablation U: image and touch concatenated into one encoder, one embedding "
+                      "(no L_CON)", "Table V, U", _CPU),
+    "vitas-shared-encoder": ({"encoder": "shared"}, "ablation",
+                             "one set of encoder weights for image and touch, two embeddings "
+                             "(the former ablation U)", "variant of Table V, U", _CPU),
     "vitas-no-contrastive": ({"lam": 0.0}, "ablation",
                              "ablation S: without the soft fusion contrastive loss", "Table V, S",
                              {k: v for k, v in _CPU.items() if k != "lam"}),

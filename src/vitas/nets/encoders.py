@@ -143,8 +143,9 @@ class TactileEncoder(nn.Module):
         return self.head(self.trunk(self.per_pad(tactile)).reshape(b, -1))
 
 
-class UnifiedEncoder(nn.Module):
-    """Ablation "U" (paper Table V): ONE encoder, shared weights, for image and touch.
+class SharedEncoder(nn.Module):
+    """A weight-shared two-branch encoder (method ``vitas-shared-encoder``; before 2026-12-16 this
+    was ablation "U"): ONE set of weights, applied to image and touch separately.
 
     The image stack [B, F*3, H, W] and every tactile pad [B*P, F*C, Ht, Wt] (resized to H x W,
     channels zero-padded to F*3 if C < 3) go through the same VisionEncoder; the tactile
@@ -171,3 +172,50 @@ class UnifiedEncoder(nn.Module):
         v = self.enc(rgb)
         t = head(self.enc.trunk(x).flatten(1)).reshape(b, self.pads, -1).mean(1)
         return v, t
+
+
+class EarlyFusionEncoder(nn.Module):
+    """Ablation "U" as the paper defines it (Table V): "visual and tactile inputs are directly
+    concatenated and processed by a shared encoder".
+
+    Every tactile pad map [B, F, P*C, Ht, Wt] is resampled to the image grid (bilinear, H x W)
+    and stacked with the image channels: input [B, F*3 + F*P*C, H, W] (image channel f*3 + c,
+    then touch channel F*3 + f*P*C + j); one VisionEncoder trunk + head -> ONE embedding
+    [B, embed_dim] of both modalities.
+    """
+
+    def __init__(
+        self, frames: int, image_size: int, pads: int, channels: int, embed_dim: int, size: str
+    ):
+        super().__init__()
+        if pads < 1 or channels < 1:
+            raise ValueError(f"need pads >= 1 and channels >= 1, got pads={pads}, channels={channels}")
+        self.frames, self.pads, self.channels, self.image_size = frames, pads, channels, image_size
+        self.enc = VisionEncoder(frames, image_size, embed_dim, size)
+        in_ch = frames * (3 + pads * channels)
+        first = self.enc.trunk[0]
+        assert isinstance(first, nn.Conv2d)
+        self.enc.trunk[0] = nn.Conv2d(
+            in_ch, first.out_channels, first.kernel_size, first.stride, first.padding
+        )
+
+    def fuse(self, rgb: Tensor, tactile: Tensor) -> Tensor:
+        """The encoder's input [B, F*3 + F*P*C, H, W] (channels-last)."""
+        if tactile.dim() != 5 or tactile.shape[1] != self.frames or tactile.shape[2] != self.pads * self.channels:
+            raise ValueError(
+                f"tactile must have shape [B, {self.frames}, {self.pads * self.channels}, Ht, Wt], "
+                f"got {tuple(tactile.shape)}"
+            )
+        img = rgb_to_float(rgb)
+        b, f, pc, h, w = tactile.shape
+        touch = nn.functional.interpolate(
+            tactile.float().reshape(b, f * pc, h, w), size=img.shape[-2:], mode="bilinear",
+            align_corners=False,
+        )
+        return torch.cat([img, touch.to(img.dtype)], dim=1).contiguous(
+            memory_format=torch.channels_last
+        )
+
+    def forward(self, rgb: Tensor, tactile: Tensor) -> Tensor:
+        """rgb uint8 [B, F, H, W, 3], tactile [B, F, P*C, Ht, Wt] -> embedding [B, embed_dim]."""
+        return self.enc.head(self.enc.trunk(self.fuse(rgb, tactile)).flatten(1))
