@@ -217,3 +217,23 @@ def test_print_config_shows_the_resolved_run_and_writes_nothing(preset, tmp_path
 def test_print_config_rejects_what_training_would_reject(capsys):
     assert main(["--print-config", "--method-options", "k=500"]) == 2  # k > minibatch 128
     assert "k=500" in capsys.readouterr().err
+
+
+def test_paper_preset_frame_stack_per_method_as_released():
+    # the released train.py: frame_stack 4, set to 9 for vtt / poe / concat (paper preset only)
+    import dataclasses
+
+    from vitas.methods.registry import list_methods, method_info
+
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    nine = {"vtt", "poe", "concat"}
+    for name in list_methods():
+        for preset, opts in method_info(name).train_presets.items():
+            assert set(opts) <= fields, (name, preset)  # only TrainConfig fields
+        want = 9 if name in nine else 4
+        assert preset_config("paper", method=name).frame_stack == want, name
+        assert preset_config("cpu", method=name).frame_stack == 4, name
+    assert parse_config(["--preset", "paper", "--method", "vtt"]).frame_stack == 9
+    assert parse_config(["--method=poe", "--preset=paper"]).frame_stack == 9
+    assert parse_config(["--preset", "paper", "--method", "vtt", "--frame-stack", "4"]).frame_stack == 4
+    assert preset_config("paper", method="vtt", frame_stack=2).frame_stack == 2  # flags win

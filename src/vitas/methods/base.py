@@ -148,6 +148,10 @@ class MethodEntry:
     presets: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     citation: str = ""
     """the paper to cite for this method (authors, title, venue/year, arXiv id)"""
+    train_presets: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    """training settings (``TrainConfig`` fields) a preset gives a run of this method, under the
+    user's flags; e.g. the released code stacks 9 frames for VTT, PoE and Concat:
+    ``{"paper": {"frame_stack": 9}}``"""
 
     def __post_init__(self) -> None:
         if not self.name or any(c.isspace() for c in self.name):
@@ -155,9 +159,14 @@ class MethodEntry:
         if self.family not in FAMILIES:
             raise ValueError(f"family={self.family!r} of method {self.name!r} is invalid; allowed: "
                              f"{' | '.join(FAMILIES)}")
-        frozen = {k: MappingProxyType(dict(v)) for k, v in self.presets.items()}
-        object.__setattr__(self, "presets", MappingProxyType(frozen))
+        for attr in ("presets", "train_presets"):
+            frozen = {k: MappingProxyType(dict(v)) for k, v in getattr(self, attr).items()}
+            object.__setattr__(self, attr, MappingProxyType(frozen))
 
     def preset_options(self, preset: str) -> dict[str, Any]:
         """The options training preset ``preset`` passes to ``build`` (a copy; {} if none)."""
         return dict(self.presets.get(preset, {}))
+
+    def preset_train_options(self, preset: str) -> dict[str, Any]:
+        """The training settings preset ``preset`` gives runs of this method (a copy)."""
+        return dict(self.train_presets.get(preset, {}))

@@ -55,6 +55,16 @@ def preset_options(preset: str, name: str) -> dict[str, object]:
     return method_info(name).preset_options(preset)
 
 
+def preset_train_options(preset: str, name: str) -> dict[str, object]:
+    """The training settings preset ``preset`` gives runs of method ``name`` ({} when none, and
+    for a name that is not registered: building the method reports that)."""
+    try:
+        info = method_info(name)
+    except ValueError:
+        return {}
+    return info.preset_train_options(preset)
+
+
 def build_method(name: str, spec: ObsSpec, **options: object) -> Method:
     """Build method ``name`` for observations of ``spec``; bad options raise ValueError."""
     method = method_info(name).build(spec, **options)

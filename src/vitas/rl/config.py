@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from vitas.config import check_choice, config_from_dict, config_to_dict, parse_cli, parse_kv
-from vitas.methods.registry import preset_options
+from vitas.methods.registry import preset_options, preset_train_options
 
 PRESET_NAMES = ("cpu", "paper")
 
@@ -298,10 +298,14 @@ def preset_method_options(preset: str, method: str) -> dict[str, Any]:
 
 
 def preset_config(name: str = "cpu", **overrides: Any) -> TrainConfig:
-    """The TrainConfig of preset ``name`` with ``overrides`` applied (ValueError on bad names)."""
+    """The TrainConfig of preset ``name`` for the method in ``overrides`` (default ``vitas``):
+    the preset's fields, then what the preset gives that method (``MethodEntry.train_presets``,
+    e.g. ``frame_stack=9`` for VTT under ``paper``), then ``overrides`` (ValueError on bad names)."""
     if name not in PRESETS:
         raise ValueError(f"preset={name!r} is unknown; allowed: {' | '.join(PRESET_NAMES)}")
-    return TrainConfig(**{**PRESETS[name], "preset": name, **overrides})
+    method = overrides.get("method", TrainConfig.method)
+    per_method = preset_train_options(name, method) if isinstance(method, str) else {}
+    return TrainConfig(**{**PRESETS[name], **per_method, "preset": name, **overrides})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -336,6 +340,7 @@ def parse_config(argv: list[str]) -> TrainConfig:
     """``--preset`` picks the defaults; every TrainConfig field is then a flag (tyro)."""
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--preset", default="cpu")
+    pre.add_argument("--method", default=TrainConfig.method)
     known, _ = pre.parse_known_args(argv)
     check_choice("preset", known.preset, PRESET_NAMES)
     return parse_cli(
@@ -344,7 +349,7 @@ def parse_config(argv: list[str]) -> TrainConfig:
         prog="vitas train",
         description="Train a policy with PPO (ViTaS by default). `--preset paper|cpu` sets the "
         "defaults shown below; `vitas train --resume RUN_DIR [--total-steps N]` continues a run.",
-        default=preset_config(known.preset),
+        default=preset_config(known.preset, method=known.method),
     )
 
 

@@ -230,12 +230,17 @@ _CITATION_CONCAT = (
 )
 
 # registry entry: the cpu preset trains the small size, the paper preset the reference size
+# the released ViTaS code stacks 9 frames for VTT, PoE and Concat (4 for the others; its
+# train.py, docs/reference/released_code_facts.md Q1); the cpu preset keeps 4
+_TRAIN_PRESETS = {"paper": {"frame_stack": 9}}
+
 METHODS: tuple[MethodEntry, ...] = (
     MethodEntry(
         "poe", build_poe, "baseline",
         "PoE: product-of-experts Gaussian fusion with prior, KL 0.05, pairing + contact BCE",
         "Table I, PoE (Lee et al. 2019/2020)",
         presets={"cpu": {"size": "small"}, "paper": {"size": "paper"}},
+        train_presets=_TRAIN_PRESETS,
         citation=_CITATION_POE,
     ),
     MethodEntry(
@@ -243,6 +248,7 @@ METHODS: tuple[MethodEntry, ...] = (
         "Concat: deterministic MLP fusion of vision + touch, pairing + contact BCE",
         "Table I, Concat (Lee et al. 2019/2020)",
         presets={"cpu": {"size": "small"}, "paper": {"size": "paper"}},
+        train_presets=_TRAIN_PRESETS,
         citation=_CITATION_CONCAT,
     ),
 )

@@ -270,12 +270,17 @@ _CITATION_VTT = (
 )
 
 # registry entry: the cpu preset trains the small size, the paper preset the reference size
+# the released ViTaS code stacks 9 frames for VTT, PoE and Concat (4 for the others; its
+# train.py, docs/reference/released_code_facts.md Q1); the cpu preset keeps 4
+_TRAIN_PRESETS = {"paper": {"frame_stack": 9}}
+
 METHODS: tuple[MethodEntry, ...] = (
     MethodEntry(
         "vtt", build_vtt, "baseline",
         "VTT: visuo-tactile transformer with alignment + contact BCE and reconstruction",
         "Table I, VTT (Chen et al., CoRL 2022)",
         presets={"cpu": {"size": "small"}, "paper": {"size": "paper"}},
+        train_presets=_TRAIN_PRESETS,
         citation=_CITATION_VTT,
     ),
 )
