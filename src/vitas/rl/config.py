@@ -63,8 +63,9 @@ class TrainConfig:
     # --- PPO -------------------------------------------------------------------------------
     minibatch_size: int = 128
     """samples per minibatch (one encoder forward + one optimizer step each)"""
-    update_epochs: int = 4
-    """passes over each rollout"""
+    update_epochs: int = 8
+    """passes over each rollout (cpu preset 8: with 4 the main job stayed on its 20-45%
+    plateau past 60k steps on every seed tried, with 8 it left it by ~45-55k; docs/training.md)"""
     learning_rate: float = 3e-4
     """Adam learning rate (encoders, auxiliary heads and actor-critic share one optimizer)"""
     anneal_lr: bool = False
@@ -274,7 +275,7 @@ _CPU = {
     **_PAPER,
     "num_envs": 8,
     "minibatch_size": 128,
-    "update_epochs": 4,
+    "update_epochs": 8,
     "learning_rate": 3e-4,
     "total_steps": 150_000,
     "vector": "sync",
