@@ -15,9 +15,9 @@ from torch import nn
 
 from vitas.nets.encoders import (
     SIZES,
-    TactileEncoder,
     EarlyFusionEncoder,
     SharedEncoder,
+    TactileEncoder,
     VisionEncoder,
     get_size,
     rgb_to_float,

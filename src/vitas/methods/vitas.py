@@ -351,11 +351,11 @@ _VARIANTS: dict[str, tuple[dict[str, Any], str, str, str, dict[str, Any]]] = {
     "vitas-no-tactile": ({"use_tactile": False}, "ablation",
                          "ablation TA: no tactile input, image encoder only", "Table V, TA", _CPU),
     "vitas-unified": ({"encoder": "fused"}, "ablation",
-                      "ablation U: image and touch concatenated into one encoder, one embedding "
-                      "(no L_CON)", "Table V, U", _CPU),
+                      ("ablation U: image and touch concatenated into one encoder, one "
+                       "embedding (no L_CON)"), "Table V, U", _CPU),
     "vitas-shared-encoder": ({"encoder": "shared"}, "ablation",
-                             "one set of encoder weights for image and touch, two embeddings "
-                             "(the former ablation U)", "variant of Table V, U", _CPU),
+                             ("one set of encoder weights for image and touch, two "
+                              "embeddings (the former ablation U)"), "variant of Table V, U", _CPU),
     "vitas-no-contrastive": ({"lam": 0.0}, "ablation",
                              "ablation S: without the soft fusion contrastive loss", "Table V, S",
                              {k: v for k, v in _CPU.items() if k != "lam"}),

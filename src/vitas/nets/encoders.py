@@ -160,7 +160,7 @@ class SharedEncoder(nn.Module):
         self.frames, self.pads, self.channels, self.image_size = frames, pads, channels, image_size
 
     def forward(self, rgb: Tensor, tactile: Tensor) -> tuple[Tensor, Tensor]:
-        b, f, pc, h, w = tactile.shape
+        b, f, _, h, w = tactile.shape
         x = tactile.float().reshape(b, f, self.pads, self.channels, h, w).transpose(1, 2)
         x = x.reshape(b * self.pads, f, self.channels, h, w)
         if self.channels < 3:
