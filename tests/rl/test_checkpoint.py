@@ -81,15 +81,20 @@ def test_latest_skips_unfinished_and_prune_keeps_newest(tmp_path):
     ]
 
 
+def _adam_steps(opt: torch.optim.Optimizer, net: torch.nn.Module, x: torch.Tensor, n: int) -> None:
+    """``n`` Adam steps on the loss sum(net(x)^2)."""
+    for _ in range(n):
+        opt.zero_grad()
+        net(x).pow(2).sum().backward()
+        opt.step()
+
+
 def test_optimizer_and_module_round_trip_continue_identically(tmp_path):
     torch.manual_seed(0)
     net = torch.nn.Linear(3, 2)
     opt = torch.optim.Adam(net.parameters(), lr=1e-2)
     x = torch.randn(8, 3)
-    for _ in range(3):
-        opt.zero_grad()
-        net(x).pow(2).sum().backward()
-        opt.step()
+    _adam_steps(opt, net, x, 3)
     ot, ojs = optimizer_state(opt)
     js = save_checkpoint(
         tmp_path / "step_1",
@@ -103,9 +108,7 @@ def test_optimizer_and_module_round_trip_continue_identically(tmp_path):
     load_module_state(net2, unprefixed("net", tensors), "net")
     load_optimizer_state(opt2, tensors, meta["optimizer"])
     for n, o in ((net, opt), (net2, opt2)):
-        o.zero_grad()
-        n(x).pow(2).sum().backward()
-        o.step()
+        _adam_steps(o, n, x, 1)
     assert torch.equal(net.weight, net2.weight) and torch.equal(net.bias, net2.bias)
 
 
@@ -118,10 +121,7 @@ def test_optimizer_implementation_flag_is_the_resuming_optimizers(saved_fused, o
     net = torch.nn.Linear(3, 2)
     opt = torch.optim.Adam(net.parameters(), lr=1e-2, fused=saved_fused)
     x = torch.randn(8, 3)
-    for _ in range(3):
-        opt.zero_grad()
-        net(x).pow(2).sum().backward()
-        opt.step()
+    _adam_steps(opt, net, x, 3)
     ot, ojs = optimizer_state(opt)
     ot = {k: v.clone() for k, v in ot.items()}  # as if read from a file: no shared moments
     assert ojs["param_groups"][0]["fused"] is saved_fused
@@ -131,9 +131,7 @@ def test_optimizer_implementation_flag_is_the_resuming_optimizers(saved_fused, o
     load_optimizer_state(opt2, ot, ojs)
     assert opt2.param_groups[0]["fused"] is own_fused and opt2.param_groups[0]["lr"] == 1e-2
     for n, o in ((net, opt), (net2, opt2)):
-        o.zero_grad()
-        n(x).pow(2).sum().backward()
-        o.step()
+        _adam_steps(o, n, x, 1)
     torch.testing.assert_close(net2.weight, net.weight, rtol=1e-6, atol=1e-7)
 
 

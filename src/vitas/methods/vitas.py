@@ -159,12 +159,11 @@ class ViTaSRepresentation(Method):
             assert spec.tactile is not None
             if h != w:
                 raise ValueError(f"rgb frames must be square, got {h}x{w}")
-            kind = SharedEncoder if cfg.encoder == "shared" else EarlyFusionEncoder
-            enc = kind(f, h, spec.tactile_pads, spec.tactile_channels, d, cfg.encoder_size)
+            args = (f, h, spec.tactile_pads, spec.tactile_channels, d, cfg.encoder_size)
             if cfg.encoder == "shared":
-                self.shared_encoder = enc
+                self.shared_encoder = SharedEncoder(*args)
             else:
-                self.fusion_encoder = enc
+                self.fusion_encoder = EarlyFusionEncoder(*args)
         else:
             self.vision = VisionEncoder.from_spec(spec, d, cfg.encoder_size)
             if cfg.use_tactile:

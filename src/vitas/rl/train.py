@@ -51,7 +51,6 @@ from vitas.config import run_command
 from vitas.device import pick_device
 from vitas.envs.registry import resolve_options
 from vitas.envs.vector import count_env_errors, make_vector_env, task_env_fns
-from vitas.methods.registry import build_method
 from vitas.rl.agent import build_agent, env_spec, make_obs_normalizer, obs_to_torch, seed_everything
 from vitas.rl.config import TrainConfig, parse_config, parse_resume
 from vitas.rl.evaluate import evaluate_checkpoint
@@ -540,8 +539,9 @@ def resolved_config(cfg: TrainConfig) -> dict[str, Any]:
         spec, action_dim = env_spec(envs)
     finally:
         envs.close()
-    method = build_method(cfg.method, spec, **cfg.method_kwargs)
-    method.check_minibatch_size(cfg.minibatch_size)
+    method, _ = build_agent(  # as the trainer builds it (option and minibatch checks included)
+        cfg.method, cfg.method_kwargs, spec, action_dim, cfg, torch.device("cpu")
+    )
     train = {k: v for k, v in cfg.to_dict().items() if k != "print_config"}
     return {
         "train": train,
