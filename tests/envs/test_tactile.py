@@ -9,19 +9,32 @@ import numpy as np
 import pytest
 
 import vitas  # noqa: F401  (selects the offscreen GL backend before mujoco loads)
-from vitas.envs.tactile import PadConfig, TactileReader, add_pads, real16_normalise, symlog
+from vitas.envs.tactile import (
+    PRESSURE_REF,
+    PadConfig,
+    TactileReader,
+    add_pads,
+    real16_normalise,
+    symlog,
+)
 
 G = 9.81
 MASS = 1.0
 HALF = 0.005  # half size of the pressed box (a quarter of the 2 x 2 cm pad)
 
 
-def _scene(sensor_model: str = "pad32", pos=(HALF, HALF), lift: float = 0.0002, shape: str = "box"):
+def _scene(
+    sensor_model: str = "pad32",
+    pos=(HALF, HALF),
+    lift: float = 0.0002,
+    shape: str = "box",
+    pad: PadConfig | None = None,
+):
     """A pad facing up (+z) at z = 0.1 on a fixed body, and a 1 kg object resting on it."""
     spec = mujoco.MjSpec()
     body = spec.worldbody.add_body(name="finger", pos=[0, 0, 0.1])
     body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.012, 0.012, 0.004], pos=[0, 0, -0.006])
-    pads = [PadConfig("p0", "finger", sensor_model=sensor_model)]
+    pads = [pad or PadConfig("p0", "finger", sensor_model=sensor_model)]
     add_pads(spec, pads)
     obj = spec.worldbody.add_body(name="obj", pos=[pos[0], pos[1], 0.1 + HALF + lift])
     obj.add_freejoint()
@@ -218,7 +231,25 @@ def test_dense_footprint_and_force_match():
     assert force == pytest.approx(MASS * G, rel=1e-6)
     assert raw[0].sum(dtype=np.float64) == pytest.approx(force, rel=1e-6)
     assert abs(raw[1].sum()) < 1e-6 and abs(raw[2].sum()) < 1e-6  # no tangential load at rest
-    np.testing.assert_allclose(reader.read(data), symlog(raw), rtol=1e-6)
+    # the observation: symlog of each taxel's pressure in units of PRESSURE_REF (20 kPa)
+    hx, hy = pads[0].half_size
+    area = 4 * hx * hy / 1024  # m^2 per taxel of the 32x32 grid
+    np.testing.assert_allclose(reader.read(data), symlog(raw / (PRESSURE_REF * area)), rtol=1e-5)
+
+
+def test_pressure_unit_known_value():
+    """The observation is symlog of pressure in PRESSURE_REF units, whatever the pad size and grid:
+    undoing symlog and multiplying by PRESSURE_REF x taxel area gives back the object's weight."""
+    for half, res in (((0.01, 0.01), (32, 32)), ((0.012, 0.006), (16, 8))):
+        pad = PadConfig("p0", "finger", half_size=half, resolution=res)
+        model, data, pads = _scene(pos=(0.0, 0.0), pad=pad)
+        reader = TactileReader(model, pads)
+        _settle(model, data)
+        area = 4 * half[0] * half[1] / (res[0] * res[1])
+        np.testing.assert_allclose(reader.reference_force[:, 0, 0], PRESSURE_REF * area, rtol=1e-6)
+        obs = reader.read(data)
+        weight = np.expm1(obs[0].astype(np.float64)).sum() * PRESSURE_REF * area
+        assert weight == pytest.approx(MASS * G, rel=1e-4)
 
 
 def test_curved_object_gives_a_band():

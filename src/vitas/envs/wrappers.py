@@ -5,7 +5,8 @@ Observation noise (the paper's "noise level", Sec. 5 / Fig. 5: Gaussian noise on
 tactile observations), with ``level`` = sigma relative to each modality's scale:
   rgb'     = clip(round(rgb + N(0, (level * 255)^2)), 0, 255) as uint8
              (i.e. sigma = level on the [0, 1] image scale the encoders see)
-  tactile' = tactile + N(0, level^2)           (in the symlog units of the observation)
+  tactile' = tactile + N(0, level^2)           (in the observation's units, where a firm grasp
+                                               reads ~1: docs/envs.md "Tactile scale")
   proprio  is left unchanged.
 Noise is drawn from the wrapper's own generator; ``reset(seed=s)`` re-seeds it from ``s``, so the
 same seed gives the same noisy observations.

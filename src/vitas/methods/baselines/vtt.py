@@ -96,7 +96,7 @@ class VTTConfig:
     tactile_recon_weight: float = 1.0
     """weight of the tactile reconstruction MSE (0 disables it)"""
     contact_threshold: float = 1.0
-    """contact label: sum of the normal channel over pads and taxels above this (symlog units)"""
+    """contact label: sum of the normal channel over pads and taxels above this (observation units)"""
     misalign_min_gap: int = 5
     """misaligned partners from the same trajectory must be at least this many steps away"""
     use_proprio: bool = True
