@@ -99,6 +99,8 @@ def _project(
     m: torch.nn.Module, v: torch.Tensor, t: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """What L_CON compares: the embeddings through the projection heads when the model has them."""
+    if hasattr(m, "project"):
+        return m.project(v, t)
     pv, pt = getattr(m, "proj_v", None), getattr(m, "proj_t", None)
     return (pv(v) if pv is not None else v), (pt(t) if pt is not None else t)
 
@@ -160,9 +162,25 @@ def test_released_variant_trains_both_encoders_every_update():
     for update in (1, T_SWITCH + 1):
         m.zero_grad()
         m(obs, make_info(12, update)).losses["loss_con"].backward()
-        assert _modules_with_grad(m) == {"vision", "tactile"} | _head(m, "proj_v") | _head(
-            m, "proj_t"
-        )
+        assert _modules_with_grad(m) == {"vision", "tactile", "proj_shared"}
+
+
+def test_released_projection_is_one_shared_l2_normalised_linear():
+    """vitas-released's head as released: one Linear(D -> 1024) for both modalities, orthogonal
+    weights, zero bias, unit-norm outputs; the other variants keep a head per modality."""
+    torch.manual_seed(0)
+    m = build_method("vitas-released", SPECS["gripper"], **SMALL)
+    head = m.proj_shared
+    assert head is not None and not any(True for _ in m.proj_v.parameters())
+    w = head.linear.weight.detach()
+    assert w.shape == (1024, m.config.embed_dim) and not head.linear.bias.detach().any()
+    torch.testing.assert_close(w.T @ w, torch.eye(m.config.embed_dim), atol=1e-5, rtol=0)
+    x = torch.randn(6, m.config.embed_dim)
+    pv, pt = m.project(x, x.clone())
+    torch.testing.assert_close(pv, pt)  # the same weights on both modalities
+    torch.testing.assert_close(pv.norm(dim=1), torch.ones(6))
+    torch.testing.assert_close(pv, torch.nn.functional.normalize(x @ w.T, dim=1))
+    assert build_method("vitas", SPECS["gripper"], **SMALL).proj_shared is None
 
 
 def test_shared_encoder_contrastive_term_trains_the_shared_encoder():

@@ -148,7 +148,6 @@ def test_architecture_follows_the_released_code():
     assert isinstance(cvae.projector[1], nn.ReLU)
     assert (cvae.to_stats.in_features, cvae.to_stats.out_features) == (64 * 4 * 4 + 9, 14)
     assert (cvae.from_latent.in_features, cvae.from_latent.out_features) == (7 + 9, 64 * 4 * 4)
-    assert [m.out_channels for m in CVAE(4, 32).encoder_conv if isinstance(m, nn.Conv2d)] == [32, 64, 128, 256]
 
 
 @pytest.mark.parametrize("image_size", [32, 48])
@@ -160,17 +159,49 @@ def test_shapes_for_multiples_of_16(image_size):
 
 
 def test_bad_construction():
-    with pytest.raises(ValueError, match="multiple of 16"):
-        CVAE(cond_in=4, image_size=40)
+    with pytest.raises(ValueError, match="multiple of 32 for the 'paper'"):
+        CVAE(cond_in=4, image_size=48)
+    with pytest.raises(ValueError, match="multiple of 16 for the 'small'"):
+        CVAE(cond_in=4, image_size=40, size="small")
     with pytest.raises(ValueError, match="cvae size must be one of"):
         CVAE(cond_in=4, size="huge")
 
 
-def test_defaults_are_the_paper_sizes():
-    cvae = CVAE(cond_in=4)
+def test_paper_size_is_the_released_cvae():
+    """The released models/cvae.py layout (docs/reference/released_code_facts.md, Q4)."""
+    cvae = CVAE(cond_in=256)
+    assert (cvae.image_size, cvae.latent_dim, cvae.side) == (64, 256, 2)
+    convs = [m for m in cvae.encoder_conv if isinstance(m, nn.Conv2d)]
+    assert [(m.in_channels, m.out_channels) for m in convs] == [
+        (3, 32), (32, 64), (64, 128), (128, 256), (256, 512)]
+    assert all((m.kernel_size, m.stride, m.padding) == ((3, 3), (2, 2), (1, 1)) for m in convs)
+    kinds = [type(m).__name__ for m in cvae.encoder_conv]
+    assert kinds == ["Conv2d", "BatchNorm2d", "LeakyReLU"] * 5
+    assert [m.negative_slope for m in cvae.encoder_conv if isinstance(m, nn.LeakyReLU)] == [0.01] * 5
+    # condition: one Linear to 256, no activation; fc(cat(h, cond)) + ReLU, then mu/logvar
+    assert len(cvae.projector) == 1 and cvae.projector[0].out_features == 256
+    fc, act, heads = cvae.to_stats
+    assert (fc.in_features, fc.out_features) == (512 * 4 + 256, 512 * 4) and isinstance(act, nn.ReLU)
+    assert (heads.in_features, heads.out_features) == (512 * 4, 2 * 256)
+    assert (cvae.from_latent.in_features, cvae.from_latent.out_features) == (2 * 256, 512 * 4)
+    deconvs = [m for m in cvae.decoder_conv if isinstance(m, nn.ConvTranspose2d)]
+    assert [(m.in_channels, m.out_channels) for m in deconvs] == [
+        (512, 256), (256, 128), (128, 64), (64, 32), (32, 32)]
+    assert all((m.kernel_size, m.stride, m.padding, m.output_padding)
+               == ((3, 3), (2, 2), (1, 1), (1, 1)) for m in deconvs)
+    tail = list(cvae.decoder_conv)[-5:]
+    assert [type(m).__name__ for m in tail] == ["ConvTranspose2d", "BatchNorm2d", "LeakyReLU",
+                                                "Conv2d", "Sigmoid"]
+    assert (tail[3].in_channels, tail[3].out_channels, tail[3].kernel_size) == (32, 3, (3, 3))
+    recon, mu, logvar = cvae(torch.rand(4, 3, 64, 64), torch.randn(4, 256))
+    assert recon.shape == (4, 3, 64, 64) and mu.shape == logvar.shape == (4, 256)
+    assert float(recon.detach().min()) >= 0.0 and float(recon.detach().max()) <= 1.0
+
+
+def test_small_size_defaults():
+    cvae = CVAE(cond_in=4, size="small")
     assert (cvae.image_size, cvae.latent_dim, cvae.side) == (64, 64, 4)
     assert cvae.projector[0].out_features == 128 and cvae.to_stats.out_features == 2 * 64
-    assert cvae.encoder_conv[0].out_channels == 32  # "paper" widths
 
 
 def test_decoder_channels_last_matches_the_planar_decoder():

@@ -247,7 +247,11 @@ def test_size_presets_and_architecture():
         (32, 64, (3, 3), (1, 1), (1, 1)),
     ]
     assert t.head[0].in_features == 2 * 64 * 4 * 4 and isinstance(t.head[1], nn.LayerNorm)
-    assert sum(isinstance(m, nn.ReLU) for m in [*v.trunk, *t.trunk]) == 7
+    # the paper-size token head is the released 1x1 conv without activation; "small" keeps a ReLU
+    assert isinstance(v.trunk[-1], nn.Conv2d) and sum(isinstance(m, nn.ReLU) for m in v.trunk) == 3
+    vs = VisionEncoder(frames=2, image_size=32, embed_dim=8, size="small")
+    assert isinstance(vs.trunk[-1], nn.ReLU) and sum(isinstance(m, nn.ReLU) for m in vs.trunk) == 4
+    assert sum(isinstance(m, nn.ReLU) for m in t.trunk) == 3
 
 
 def test_defaults_are_the_paper_preset_and_embed_128():

@@ -60,7 +60,7 @@ def test_time_contrastive_positives_are_the_neighbours_in_the_segment():
     m = build_method("vitas-time-contrastive", spec, encoder_size="small", cvae_size="small",
                      tc_window=2, tc_segment=8)
     assert m.minibatch_segment() == 8
-    assert build_method("vitas", spec, encoder_size="small").minibatch_segment() == 0
+    assert build_method("vitas", spec, encoder_size="small", cvae_size="small").minibatch_segment() == 0
     env, t, tstep, ep = _rollout_info()
     full = 0
     for idx in minibatch_indices(T * N, 32, torch.Generator().manual_seed(1), N, 8):
@@ -91,7 +91,7 @@ def test_time_contrastive_positives_are_the_neighbours_in_the_segment():
 
 def test_tc_segment_must_divide_the_minibatch():
     spec = ObsSpec(rgb=(2, 16, 16, 3), tactile=(2, 6, 8, 8), proprio=None, tactile_channels=3)
-    m = build_method("vitas-time-contrastive", spec, encoder_size="small", tc_segment=16)
+    m = build_method("vitas-time-contrastive", spec, encoder_size="small", cvae_size="small", tc_segment=16)
     m.check_minibatch_size(128)
     with pytest.raises(ValueError, match="tc_segment=16 does not divide minibatch_size=100"):
         m.check_minibatch_size(100)

@@ -64,8 +64,8 @@ class ViTaSConfig:
     """conv widths of the encoders: 'paper' (released code) or 'small' (CPU preset)"""
     cvae_size: str = "paper"
     """conv widths of the CVAE: 'paper' or 'small'"""
-    latent_dim: int = 64
-    """size of the CVAE latent z"""
+    latent_dim: int = 0
+    """size of the CVAE latent z; 0: the CVAE size's own (paper 256 as released, small 64)"""
     k: int = 10
     """K, positives per sample in the soft fusion contrastive loss (self included); paper: 10"""
     tau: float = 0.1
@@ -106,12 +106,18 @@ class ViTaSConfig:
     """contrast per-modality projections g(x) = BatchNorm(Linear(x)) of the embeddings instead
     of the raw embeddings (SimCLR-style head; removes the batch's common mode, without which
     freshly initialised image embeddings are all nearly parallel and L_CON cannot start)"""
+    projection_shared: bool = False
+    """the released code's head instead: ONE Linear for both modalities (orthogonal init, zero
+    bias), output L2-normalised (``vitas-released`` sets it). The release projects the
+    flattened 8x8x256 token maps (16384 -> 1024); vitas projects the embeddings it contrasts"""
+    proj_dim: int = 0
+    """output size of the projection head(s); 0: embed_dim"""
 
     def __post_init__(self) -> None:
         check_int("embed_dim", self.embed_dim, lo=1)
         check_choice("encoder_size", self.encoder_size, sorted(SIZES))
         check_choice("cvae_size", self.cvae_size, sorted(CVAE_SIZES))
-        check_int("latent_dim", self.latent_dim, lo=1)
+        check_int("latent_dim", self.latent_dim, lo=0)
         check_int("k", self.k, lo=1)  # and <= the minibatch size: check_minibatch_size
         check_float("tau", self.tau, lo=0.0, lo_open=True)
         check_int("t_switch", self.t_switch, lo=1)
@@ -122,7 +128,9 @@ class ViTaSConfig:
         check_int("tc_window", self.tc_window, lo=0)
         check_choice("encoder", self.encoder, ENCODERS)
         check_int("tc_segment", self.tc_segment, lo=1)
-        for flag in ("use_tactile", "unified", "use_cvae", "use_proprio", "projection"):
+        check_int("proj_dim", self.proj_dim, lo=0)
+        for flag in ("use_tactile", "unified", "use_cvae", "use_proprio", "projection",
+                     "projection_shared"):
             check(isinstance(getattr(self, flag), bool), flag, getattr(self, flag), "true | false")
         if self.unified:  # legacy spelling of the weight-shared two-branch encoder
             if self.encoder not in ("separate", "shared"):
@@ -134,6 +142,20 @@ class ViTaSConfig:
         self.unified = self.encoder == "shared"
         if self.encoder != "separate" and not self.use_tactile:
             raise ValueError(f"encoder={self.encoder!r} needs use_tactile=True")
+
+
+class SharedProjection(nn.Module):
+    """The released contrastive head (``InfoNCELoss.projector``): one Linear applied to both
+    modalities, orthogonal weights and zero bias, then L2 normalisation. [B, D] -> [B, P]."""
+
+    def __init__(self, d: int, p: int):
+        super().__init__()
+        self.linear = nn.Linear(d, p)
+        nn.init.orthogonal_(self.linear.weight)
+        nn.init.zeros_(self.linear.bias)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return F.normalize(self.linear(x), dim=1)
 
 
 class ViTaSRepresentation(Method):
@@ -181,9 +203,19 @@ class ViTaSRepresentation(Method):
         # so a frozen phase freezes its head too). Not used for the policy features.
         self.proj_v: nn.Module = nn.Identity()
         self.proj_t: nn.Module = nn.Identity()
-        if self.contrastive and cfg.projection:
-            self.proj_v = nn.Sequential(nn.Linear(d, d), nn.BatchNorm1d(d))
-            self.proj_t = nn.Sequential(nn.Linear(d, d), nn.BatchNorm1d(d))
+        self.proj_shared: SharedProjection | None = None  # the released head, both modalities
+        p = cfg.proj_dim or d
+        if self.contrastive and cfg.projection and cfg.projection_shared:
+            self.proj_shared = SharedProjection(d, p)
+        elif self.contrastive and cfg.projection:
+            self.proj_v = nn.Sequential(nn.Linear(d, p), nn.BatchNorm1d(p))
+            self.proj_t = nn.Sequential(nn.Linear(d, p), nn.BatchNorm1d(p))
+
+    def project(self, v: Tensor, t: Tensor) -> tuple[Tensor, Tensor]:
+        """The projection heads: vision and tactile embeddings [B, D] -> [B, P] each."""
+        if self.proj_shared is not None:
+            return self.proj_shared(v), self.proj_shared(t)
+        return self.proj_v(v), self.proj_t(t)
 
     # -- encoders -------------------------------------------------------------------------------
     def embed(self, obs: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
@@ -205,7 +237,7 @@ class ViTaSRepresentation(Method):
         v, t = self.embed(obs)
         if t is None:
             raise ValueError("no tactile embedding (use_tactile=False)")
-        return self.proj_v(v), self.proj_t(t)
+        return self.project(v, t)
 
     def _features(self, obs: dict[str, Tensor], v: Tensor, t: Tensor | None) -> Tensor:
         parts = [v] if t is None else [v, t]
@@ -231,7 +263,7 @@ class ViTaSRepresentation(Method):
 
     def contrastive_loss(self, v: Tensor, t: Tensor, info: BatchInfo) -> tuple[Tensor, int]:
         """L_CON for this update (Eq. 5) and the phase u used. v, t: [B, D] embeddings."""
-        return self._contrastive_terms(self.proj_v(v), self.proj_t(t), info)
+        return self._contrastive_terms(*self.project(v, t), info)
 
     def _contrastive_terms(self, v: Tensor, t: Tensor, info: BatchInfo) -> tuple[Tensor, int]:
         """L_CON and u on already projected embeddings v, t [B, D]."""
@@ -265,7 +297,7 @@ class ViTaSRepresentation(Method):
         rv, rt = v, t  # the space retrieval is measured in: L_CON's (projected) one
         if self.contrastive:
             assert t is not None
-            rv, rt = self.proj_v(v), self.proj_t(t)
+            rv, rt = self.project(v, t)
             con, u = self._contrastive_terms(rv, rt, info)
             out.losses["loss_con"] = cfg.lam * con
             out.metrics["raw_loss_con"] = con.detach()
@@ -341,8 +373,10 @@ _VARIANTS: dict[str, tuple[dict[str, Any], str, str, str, dict[str, Any]]] = {
     "vitas": ({}, "vitas", "ViTaS: soft fusion contrastive + CVAE, one encoder per phase",
               "ViTaS, Sec. III", _CPU),
     "vitas-released": (
-        {"variant": "released", "k": 5, "lam": 0.1, "mu": 0.01}, "vitas",
-        "ViTaS as in the authors' released code (both directions every update, K=5, lambda=0.1, mu=0.01)",
+        {"variant": "released", "k": 5, "lam": 0.1, "mu": 0.01, "projection_shared": True,
+         "proj_dim": 1024}, "vitas",
+        ("ViTaS as in the authors' released code (both directions every update, K=5, lambda=0.1, "
+         "mu=0.01, one shared Linear->1024 + L2 projection head)"),
         "released code (notes)", _CPU,
     ),
     "vitas-intra": ({"variant": "intra"}, "vitas",

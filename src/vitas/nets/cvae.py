@@ -14,13 +14,33 @@ averaged over the batch.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-CVAE_SIZES: dict[str, tuple[int, int, int, int]] = {
-    "paper": (32, 64, 128, 256),
-    "small": (8, 16, 32, 64),
+@dataclass(frozen=True)
+class CVAESize:
+    """Widths and layout of the CVAE's conv stacks."""
+
+    channels: tuple[int, ...]  # encoder widths, one stride-2 block each (decoder mirrors them)
+    kernel: int  # conv kernel of every block (stride 2, padding 1)
+    batchnorm: bool  # Conv -> BatchNorm -> LeakyReLU blocks, as released
+    latent_dim: int  # z, when the caller does not set it
+    cond_dim: int  # f_phi(c), when the caller does not set it
+    cond_act: bool  # ReLU after f_phi's Linear
+
+
+CVAE_SIZES: dict[str, CVAESize] = {
+    # as released (models/cvae.py, built as CVAE(256, 3, 3)): 5 x [Conv k3 s2 + BN + LeakyReLU]
+    # 32..512, latent 256, condition Linear -> 256; the decoder mirrors it with ConvTranspose
+    # (k3 s2, output_padding 1) + BN + LeakyReLU to 32 channels at S/2, one more such block to S,
+    # then Conv k3 to 3 channels + Sigmoid. Frames must be a multiple of 32.
+    "paper": CVAESize((32, 64, 128, 256, 512), 3, True, 256, 256, False),
+    # the CPU preset: 4 x [Conv k4 s2 + LeakyReLU(0.2)] 8..64, no BatchNorm (a CPU main-job size;
+    # its measured results were trained with it). Frames must be a multiple of 16.
+    "small": CVAESize((8, 16, 32, 64), 4, False, 64, 128, True),
 }
 
 
@@ -29,42 +49,72 @@ def kl_standard_normal(mu: Tensor, logvar: Tensor) -> Tensor:
     return (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(dim=1).mean()
 
 
+def _block(c_in: int, c_out: int, size: CVAESize, transpose: bool) -> list[nn.Module]:
+    k = size.kernel
+    if transpose:  # doubles the side: k4 p1, or k3 p1 output_padding 1
+        conv: nn.Module = nn.ConvTranspose2d(c_in, c_out, k, 2, 1, output_padding=1 if k == 3 else 0)
+    else:
+        conv = nn.Conv2d(c_in, c_out, k, 2, 1)
+    if size.batchnorm:
+        return [conv, nn.BatchNorm2d(c_out), nn.LeakyReLU()]
+    return [conv, nn.LeakyReLU(0.2, inplace=True)]
+
+
 class CVAE(nn.Module):
-    """CVAE reconstructing the current 64x64 (image_size) RGB frame conditioned on c.
+    """CVAE reconstructing the current square RGB frame conditioned on c.
 
     Args:
         cond_in: size of c (vision embed + tactile embed).
-        image_size: side of the reconstructed frame; must be a multiple of 16.
-        latent_dim: size of z. cond_dim: size of f_phi(c).
+        image_size: side S of the reconstructed frame; a multiple of 2**len(channels).
+        latent_dim, cond_dim: sizes of z and f_phi(c); 0 takes the size's default.
+        size: "paper" (as released) or "small" (CPU preset), see ``CVAE_SIZES``.
     """
 
     def __init__(
-        self, cond_in: int, image_size: int = 64, latent_dim: int = 64, cond_dim: int = 128,
+        self, cond_in: int, image_size: int = 64, latent_dim: int = 0, cond_dim: int = 0,
         size: str = "paper",
     ):
         super().__init__()
         if size not in CVAE_SIZES:
             raise ValueError(f"cvae size must be one of {sorted(CVAE_SIZES)}, got {size!r}")
-        if image_size % 16:
-            raise ValueError(f"image_size must be a multiple of 16 for the CVAE, got {image_size}")
-        ch = CVAE_SIZES[size]
+        cs = CVAE_SIZES[size]
+        ch, n = cs.channels, len(cs.channels)
+        if image_size % (2**n):
+            raise ValueError(
+                f"image_size must be a multiple of {2**n} for the {size!r} CVAE, got {image_size}"
+            )
+        latent_dim, cond_dim = latent_dim or cs.latent_dim, cond_dim or cs.cond_dim
         self.image_size, self.latent_dim = image_size, latent_dim
-        self.side = image_size // 16
-        self.projector = nn.Sequential(nn.Linear(cond_in, cond_dim), nn.ReLU(inplace=True))  # f_phi
-        enc, c_prev = [], 3
+        self.side = image_size // 2**n
+        proj: list[nn.Module] = [nn.Linear(cond_in, cond_dim)]
+        self.projector = nn.Sequential(*proj, *([nn.ReLU(inplace=True)] if cs.cond_act else []))  # f_phi
+        enc: list[nn.Module] = []
+        c_prev = 3
         for c in ch:
-            enc += [nn.Conv2d(c_prev, c, 4, 2, 1), nn.LeakyReLU(0.2, inplace=True)]
+            enc += _block(c_prev, c, cs, transpose=False)
             c_prev = c
-        self.encoder_conv = nn.Sequential(*enc)  # p_theta's image trunk: [B,3,S,S] -> [B,ch4,S/16,S/16]
+        self.encoder_conv = nn.Sequential(*enc)  # p_theta's image trunk: [B,3,S,S] -> [B,C,s,s]
         flat = ch[-1] * self.side * self.side
-        self.to_stats = nn.Linear(flat + cond_dim, 2 * latent_dim)  # -> (mu, logvar)
+        if cs.batchnorm:  # as released: fc(cat(h, cond)) + ReLU, then the (mu, logvar) heads
+            self.to_stats: nn.Module = nn.Sequential(
+                nn.Linear(flat + cond_dim, flat), nn.ReLU(inplace=True), nn.Linear(flat, 2 * latent_dim)
+            )
+        else:
+            self.to_stats = nn.Linear(flat + cond_dim, 2 * latent_dim)  # -> (mu, logvar)
         self.from_latent = nn.Linear(latent_dim + cond_dim, flat)
         dec: list[nn.Module] = []
-        rev = list(ch[::-1]) + [3]
-        for i in range(4):
-            dec.append(nn.ConvTranspose2d(rev[i], rev[i + 1], 4, 2, 1))
-            if i < 3:
-                dec.append(nn.LeakyReLU(0.2, inplace=True))
+        rev = list(ch[::-1])
+        if cs.batchnorm:  # n-1 blocks to ch[0] at S/2, one more block at S, Conv k3 -> 3
+            for i in range(n - 1):
+                dec += _block(rev[i], rev[i + 1], cs, transpose=True)
+            dec += _block(ch[0], ch[0], cs, transpose=True)
+            dec.append(nn.Conv2d(ch[0], 3, 3, 1, 1))
+        else:  # n transposed convs, the last one straight to 3 channels
+            rev.append(3)
+            for i in range(n):
+                dec.append(nn.ConvTranspose2d(rev[i], rev[i + 1], cs.kernel, 2, 1))
+                if i < n - 1:
+                    dec.append(nn.LeakyReLU(0.2, inplace=True))
         self.decoder_conv = nn.Sequential(*dec, nn.Sigmoid())  # q_psi's image head
         self._ch_last = ch[-1]
 

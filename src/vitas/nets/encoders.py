@@ -22,11 +22,14 @@ from vitas.spec import ObsSpec
 class EncoderSize:
     channels: tuple[int, int, int]  # conv stack widths
     token_dim: int  # 1x1 conv width of the image token map (the released code: 256)
+    token_act: bool  # ReLU after the 1x1 token conv (the released code has none)
 
 
 SIZES: dict[str, EncoderSize] = {
-    "paper": EncoderSize(channels=(32, 64, 128), token_dim=256),
-    "small": EncoderSize(channels=(16, 32, 64), token_dim=32),
+    # as released (models/pretrain_models.py CNNEncoder, 'ppo' branch): 1x1 conv, no activation
+    "paper": EncoderSize(channels=(32, 64, 128), token_dim=256, token_act=False),
+    # the CPU preset keeps the ReLU its measured main-job results were trained with
+    "small": EncoderSize(channels=(16, 32, 64), token_dim=32, token_act=True),
 }
 
 
@@ -61,19 +64,20 @@ class VisionEncoder(nn.Module):
     """CNN over F stacked RGB frames.
 
     Input rgb uint8 [B, F, H, W, 3] (or float in [0, 1]); output [B, embed_dim].
-    Conv(k4, s2) x 3 with ReLU -> 1x1 conv -> flatten -> Linear -> LayerNorm.
+    Conv(k4, s2) x 3 with ReLU -> 1x1 conv (ReLU after it for size "small" only, as the
+    released code has none) -> flatten -> Linear -> LayerNorm.
     """
 
     def __init__(self, frames: int, image_size: int, embed_dim: int = 128, size: str = "paper"):
         super().__init__()
-        c1, c2, c3 = get_size(size).channels
-        tok = get_size(size).token_dim
+        es = get_size(size)
+        c1, c2, c3 = es.channels
         self.frames, self.image_size = frames, image_size
         self.trunk = nn.Sequential(
             nn.Conv2d(3 * frames, c1, 4, 2, 1), nn.ReLU(inplace=True),
             nn.Conv2d(c1, c2, 4, 2, 1), nn.ReLU(inplace=True),
             nn.Conv2d(c2, c3, 4, 2, 1), nn.ReLU(inplace=True),
-            nn.Conv2d(c3, tok, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(c3, es.token_dim, 1), *([nn.ReLU(inplace=True)] if es.token_act else []),
         )
         flat = _flat_dim(self.trunk, (3 * frames, image_size, image_size))
         self.head = nn.Sequential(nn.Linear(flat, embed_dim), nn.LayerNorm(embed_dim))
