@@ -11,7 +11,9 @@ written out as a table, not derived from the code's own ``frozen, trained`` swap
   intra     0   v        v            t                    v
   time      1   v        t            temporal neighbours  t
   time      0   t        v            temporal neighbours  v
-  released  *   0.5 * [ (v vs t, mined by v) + (t vs v, mined by t) ]   v and t
+  released  *   0.5 * [ (v vs t.detach(), mined by t) + (t vs v.detach(), mined by v) ]
+                (the release's InfoNCELoss: the anchor is trained, the candidates are detached
+                 and mine the positives; each direction trains its anchor, so v and t both)
 
 The reference is python loops over float64 scalars (cosine, logits anchor_i . candidate_j / tau,
 -log(sum_pos exp / sum_all exp) averaged over i); autograd through it gives the reference
@@ -83,7 +85,8 @@ def nce_loop(anchor, candidates, pos_sets, tau):
 def reference(variant, u, v, t):
     """Reference loss on leaf tensors v, t (the frozen one enters detached)."""
     if variant == "released":
-        return 0.5 * (nce_loop(v, t, topk_sets(v, K), TAU) + nce_loop(t, v, topk_sets(t, K), TAU))
+        td, vd = t.detach(), v.detach()
+        return 0.5 * (nce_loop(v, td, topk_sets(td, K), TAU) + nce_loop(t, vd, topk_sets(vd, K), TAU))
     anchor, cand, mining, trained = ROLES[(variant, u)]
     emb = {name: (x if name == trained else x.detach()) for name, x in (("v", v), ("t", t))}
     pos = temporal_sets() if mining == "time" else topk_sets(emb[mining], K)
@@ -158,6 +161,15 @@ def test_the_inputs_tell_swapped_roles_apart(variant, u):
     assert all(abs(w - right) > 1e-3 for w in wrong), (right, wrong)
     if mining != "time":
         assert topk_sets(v0, K) != topk_sets(t0, K)
+
+
+def test_released_orientation_is_told_apart_from_the_vitas_orientation():
+    """Guard: the release's orientation (anchor trained, candidates mine) gives another number
+    than the vitas one (anchor mines) on these inputs."""
+    v0, t0 = embeddings(0)
+    release = 0.5 * (nce_loop(v0, t0, topk_sets(t0, K), TAU) + nce_loop(t0, v0, topk_sets(v0, K), TAU))
+    other = 0.5 * (nce_loop(v0, t0, topk_sets(v0, K), TAU) + nce_loop(t0, v0, topk_sets(t0, K), TAU))
+    assert abs(release.item() - other.item()) > 1e-3
 
 
 def test_released_ignores_the_phase():

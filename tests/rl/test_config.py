@@ -28,9 +28,10 @@ def test_paper_preset_is_the_released_settings():
         0.95,
         0.2,
     )
+    # vf_coef 1.0 x vitas's 0.5 * MSE = SB3's vf_coef 0.5 x MSE (the release's value term)
     assert (c.ent_coef, c.vf_coef, c.max_grad_norm, c.total_steps, c.frame_stack) == (
         0.0,
-        0.5,
+        1.0,
         0.5,
         3_000_000,
         4,

@@ -1,7 +1,7 @@
 """Wrappers shared by every task: observation noise and frame stacking (``vitas.envs.make_env``
 applies them).
 
-Observation noise (the paper's "noise level", Sec. 5 / Fig. 5: Gaussian noise on the visual and
+Observation noise (the paper's "noise level", Sec. IV-B2 / Fig. 6: Gaussian noise on the visual and
 tactile observations), with ``level`` = sigma relative to each modality's scale:
   rgb'     = clip(round(rgb + N(0, (level * 255)^2)), 0, 255) as uint8
              (i.e. sigma = level on the [0, 1] image scale the encoders see)

@@ -21,8 +21,10 @@ Variants of the contrastive term (``variant``):
   "intra"    Eq. (1) read literally (CoCLR-style): anchor and candidates from the TRAINED modality
              (f_t(t_k) . f_t(t_i)), positives mined by the frozen modality.
   "released" the authors' released code: both cross-modal directions averaged in every update
-             (no freezing, so the T_switch swap is a no-op); use with k=5, lambda=0.1, mu=0.01
-             (the registered method ``vitas-released`` sets those).
+             (no freezing, so the T_switch swap is a no-op). Each direction's anchor is the side
+             it trains; its candidates are detached and mine the positives:
+             0.5 * (sfc(v, t.detach(), t.detach()) + sfc(t, v.detach(), v.detach())).
+             Use with k=5, lambda=0.1, mu=0.01 and the shared head (``vitas-released``).
   "time"     ablation TC: positives are temporal neighbours (same environment and episode,
              |dt| <= tc_window), chosen from BatchInfo; otherwise as "paper".
 T_switch defaults to 100 minibatch updates (the released code's swap period; the paper gives none).
@@ -270,9 +272,12 @@ class ViTaSRepresentation(Method):
         cfg = self.config
         u = phase(info.update_index, cfg.t_switch)
         if cfg.variant == "released":  # both directions, every update, nothing frozen
+            # as released (InfoNCELoss.contrastive_loss(q, k), symmetrised): the anchor q is the
+            # side being trained, the candidates k are detached and choose the positives (k.k^T)
+            td, vd = t.detach(), v.detach()
             loss = 0.5 * (
-                soft_fusion_contrastive(v, t, v.detach(), cfg.k, cfg.tau)
-                + soft_fusion_contrastive(t, v, t.detach(), cfg.k, cfg.tau)
+                soft_fusion_contrastive(v, td, td, cfg.k, cfg.tau)
+                + soft_fusion_contrastive(t, vd, vd, cfg.k, cfg.tau)
             )
             return loss, u
         # frozen = the mining modality (no L_CON gradient); trained = the other one

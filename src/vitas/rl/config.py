@@ -252,7 +252,9 @@ _PAPER: dict[str, Any] = {
     "gae_lambda": 0.95,
     "clip_coef": 0.2,
     "ent_coef": 0.0,
-    "vf_coef": 0.5,
+    # SB3's vf_coef 0.5 multiplies MSE(returns, values); vitas's value loss is cleanrl's
+    # 0.5 * MSE (vitas.rl.ppo), so the release's weight is vf_coef 1.0 here
+    "vf_coef": 1.0,
     "max_grad_norm": 0.5,
     "total_steps": 3_000_000,
     "frame_stack": 4,
@@ -274,6 +276,7 @@ _PAPER: dict[str, Any] = {
 _CPU = {
     **_PAPER,
     "num_envs": 8,
+    "vf_coef": 0.5,  # 0.25 x MSE: the weight the main job's measured runs used
     "minibatch_size": 128,
     "update_epochs": 8,
     "learning_rate": 3e-4,
