@@ -2,7 +2,8 @@
 
 Measured on seeds 0-11 with render_camera=False (physics only; the experts read the simulator):
   stack 11/12, assembly 11/12 (the misses: a grasp that never closes on the object in time);
-  wipe: 2/2 on robosuite's own Wipe; 5/6 on the vitas `wipe` task (pads flush under the tool).
+  wipe: 11/12 on the vitas `wipe` task (pads flush under the tool; the miss is seed 5),
+  2/2 on robosuite's own Wipe.
 These tests run 6 seeds each and require >= 5 successes.
 """
 
