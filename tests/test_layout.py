@@ -76,6 +76,16 @@ _FORBIDDEN = {
     "vitas.stats": ("vitas.rl", "vitas.il", "vitas.methods", "vitas.envs"),
     "vitas.config": ("vitas.rl", "vitas.il", "vitas.methods", "vitas.envs"),
 }
+# vitas.experiments (sweeps, reports) sits above rl / il and below cli: no layer below imports it;
+# inside it, stats and paper_results import no vitas module, trial only checkpoint and config
+_FORBIDDEN = {k: (*v, "vitas.experiments") for k, v in _FORBIDDEN.items()}
+_FORBIDDEN["vitas.experiments.stats"] = ("vitas",)
+_FORBIDDEN["vitas.experiments.paper_results"] = ("vitas",)
+_FORBIDDEN["vitas.experiments.trial"] = ("vitas.rl", "vitas.il", "vitas.methods", "vitas.envs",
+                                         "vitas.nets", "vitas.experiments.sweep",
+                                         "vitas.experiments.report")
+_FORBIDDEN["vitas.experiments.report"] = ("vitas.rl", "vitas.il", "vitas.methods", "vitas.envs",
+                                          "vitas.experiments.sweep")
 
 
 def test_layers_import_only_downward():

@@ -19,6 +19,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "collect": ("vitas.il.collect:main", "collect scripted expert demonstrations"),
     "train-il": ("vitas.il.train:main", "train a Diffusion Policy"),
     "eval-il": ("vitas.il.evaluate:main", "evaluate a Diffusion Policy run"),
+    "sweep": ("vitas.experiments.sweep:main", "run a task x method x seed grid on Ray (resumable)"),
+    "report": ("vitas.experiments.report:main", "tables, statistics and curves of run folders"),
 }
 
 
