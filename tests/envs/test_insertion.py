@@ -1,4 +1,5 @@
-"""Insertion tasks: solvable by the scripted controller, right success flag, touch, options."""
+"""Classic insertion tasks (insertion-classic, insertion-easy; vitas.envs.insertion): solvable by
+the scripted controller, right success flag, touch, options. M3L's insertion: test_insertion_m3l."""
 
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ def _run_scripted(env, seed: int, max_steps: int = 150):
 
 
 def test_scripted_controller_solves_insertion():
-    env = E.make("insertion", render_camera=False)
+    env = E.make("insertion-classic", render_camera=False)
     try:
         wins, shapes = 0, set()
         for seed in range(5):
@@ -39,7 +40,7 @@ def test_scripted_controller_solves_insertion():
 
 
 def test_no_success_without_insertion():
-    env = E.make("insertion", render_camera=False)
+    env = E.make("insertion-classic", render_camera=False)
     try:
         obs, info = env.reset(seed=0)
         assert info["is_success"] is False
@@ -53,7 +54,7 @@ def test_no_success_without_insertion():
 
 
 def test_touch_when_holding_and_zero_without_contact():
-    env = E.make("insertion", render_camera=False)
+    env = E.make("insertion-classic", render_camera=False)
     try:
         obs, _ = env.reset(seed=1)
         u = env.unwrapped
@@ -74,7 +75,7 @@ def test_touch_when_holding_and_zero_without_contact():
 
 
 def test_reset_does_not_rebuild_and_randomises():
-    env = E.make("insertion", holder_range=0.03, render_camera=False)
+    env = E.make("insertion-classic", holder_range=0.03, render_camera=False)
     try:
         model = env.unwrapped.model
         holders, shapes = [], set()
@@ -107,7 +108,7 @@ def test_camera_obs_and_render():
 
 
 def test_real16_option():
-    env = E.make("insertion", tactile_model="real16", render_camera=False)
+    env = E.make("insertion-classic", tactile_model="real16", render_camera=False)
     try:
         obs, _ = env.reset(seed=0)
         assert env.unwrapped.tactile_channels == 1
@@ -119,8 +120,8 @@ def test_real16_option():
 
 
 def test_noisy_variant_is_noisy_and_seeded():
-    a = E.make("insertion-noisy", render_camera=False)
-    b = E.make("insertion", render_camera=False)
+    a = E.make("insertion-classic", noise=0.3, render_camera=False)
+    b = E.make("insertion-classic", render_camera=False)
     try:
         oa, _ = a.reset(seed=5)
         ob, _ = b.reset(seed=5)
@@ -148,11 +149,11 @@ def test_noisy_variant_is_noisy_and_seeded():
 )
 def test_bad_options(option, value):
     with pytest.raises(ValueError, match=option):
-        E.make("insertion", **{option: value})
+        E.make("insertion-classic", **{option: value})
 
 
 def test_peg_shapes_string_forms():
-    env = E.make("insertion", peg_shapes="box,rect", render_camera=False)
+    env = E.make("insertion-classic", peg_shapes="box,rect", render_camera=False)
     assert env.unwrapped.peg_shapes == ("box", "rect")
     env.close()
 
@@ -175,7 +176,7 @@ def test_easy_random_policy_rarely_succeeds():
 
 @pytest.mark.slow
 def test_scripted_controller_all_shapes_many_seeds():
-    env = E.make("insertion", render_camera=False)
+    env = E.make("insertion-classic", render_camera=False)
     wins = sum(_run_scripted(env, seed)[0] for seed in range(20))
     env.close()
     assert wins >= 18

@@ -81,9 +81,11 @@ def _identity(env: gym.Env, task: str) -> tuple:
     return (inner.peg_shapes, inner.max_episode_steps, inner.clearance, noise)
 
 
+M3L_SHAPES = ("square", "triangle", "horizontal", "vertical", "trapezoidal", "rhombus")
 EXPECTED_IDENTITY = {
-    "insertion": (("box", "cylinder", "hexagon", "rect"), 300, 0.0015, 0.0),
-    "insertion-noisy": (("box", "cylinder", "hexagon", "rect"), 300, 0.0015, 0.3),
+    "insertion": (M3L_SHAPES, 300, 0.00125, 0.0),
+    "insertion-noisy": (M3L_SHAPES, 300, 0.00125, 0.3),
+    "insertion-classic": (("box", "cylinder", "hexagon", "rect"), 300, 0.0015, 0.0),
     "insertion-easy": (("box",), 120, 0.004, 0.0),
     "egg-rotate": ("egg", False, 0.0),
     "block-rotate": ("block", False, 0.0),

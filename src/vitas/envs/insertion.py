@@ -1,5 +1,7 @@
-"""Insertion: M3L's peg-insertion task rebuilt on raw MuJoCo (MjSpec), tasks ``insertion``,
-``insertion-noisy`` and ``insertion-easy``.
+"""Classic peg insertion on raw MuJoCo (MjSpec), tasks ``insertion-classic`` and ``insertion-easy``.
+
+Our own design inspired by M3L's Insertion (4 peg shapes, 1 cm delta actions, +10 success bonus);
+the task that follows M3L (``insertion``, ``insertion-noisy``) is ``vitas.envs.insertion_m3l``.
 
 Scene: a two-finger gripper on x/y/z slide joints (position actuators, gravity-compensated) holds
 a peg between two tactile pads (``vitas.envs.tactile``, one per finger inner face) above a holder
@@ -604,17 +606,11 @@ _DEFAULTS: dict[str, Any] = {
     "success_bonus": 10.0,
 }
 register_task(
-    "insertion",
+    "insertion-classic",
     "vitas.envs.insertion:make_insertion",
     _DEFAULTS,
-    "Peg insertion (M3L's Insertion on raw MuJoCo): 4 peg shapes, two 32x32x3 finger pads, 300 steps",
-    "mujoco",
-)
-register_task(
-    "insertion-noisy",
-    "vitas.envs.insertion:make_insertion",
-    {**_DEFAULTS, "noise": 0.3},
-    "insertion with Gaussian observation noise level 0.3 on rgb and tactile (paper Sec. 5)",
+    "classic peg insertion (our design): 4 peg shapes, 1 cm delta actions, +10 success bonus, "
+    "two 32x32x3 finger pads, 300 steps",
     "mujoco",
 )
 register_task(
