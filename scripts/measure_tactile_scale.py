@@ -4,7 +4,7 @@
 
 For each task: 150 steps of its scripted expert (random actions where it has none), then over
 the lit taxels of every read (``TactileReader.read_raw``, newtons per taxel): the taxel area,
-median / p90 / max pressure in kPa, the median observation value after the pressure unit
+median / p90 / max pressure in kPa, the median reading in the pad32-pressure unit
 (symlog(p / PRESSURE_REF)), and p90 of |shear| in kPa.
 """
 
@@ -56,7 +56,7 @@ def measure(task: str, steps: int = 150, seed: int = 0) -> str:
     line = (
         f"{task}: taxel {area * 1e6:.2f} mm^2, pressure median/p90/max "
         f"{np.median(lit):.1f}/{np.percentile(lit, 90):.1f}/{lit.max():.0f} kPa, "
-        f"median observation {float(symlog(np.median(lit) * 1e3 / PRESSURE_REF)):.2f}"
+        f"median pad32-pressure reading {float(symlog(np.median(lit) * 1e3 / PRESSURE_REF)):.2f}"
     )
     if c == 3:
         shear = np.abs(raw[:, 1::c])

@@ -114,7 +114,9 @@ def test_noise_option_uses_observation_noise_wrapper():
         o, _ = env.reset(seed=1)
         c, _ = clean.reset(seed=1)
         np.testing.assert_array_equal(o["proprio"], c["proprio"])  # proprio is not noised
-        assert (o["tactile"] - c["tactile"]).std() == pytest.approx(0.2, rel=0.1)
+        # sigma = level x tactile_scale (a firm 1 N zone contact after symlog = log 2)
+        assert env.get_wrapper_attr("tactile_scale") == pytest.approx(np.log(2.0))
+        assert (o["tactile"] - c["tactile"]).std() == pytest.approx(0.2 * np.log(2.0), rel=0.1)
         assert np.abs(o["rgb"].astype(int) - c["rgb"].astype(int)).mean() > 10
     finally:
         env.close()

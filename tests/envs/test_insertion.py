@@ -126,7 +126,8 @@ def test_noisy_variant_is_noisy_and_seeded():
         oa, _ = a.reset(seed=5)
         ob, _ = b.reset(seed=5)
         diff = oa["tactile"] - ob["tactile"]
-        assert diff.std() == pytest.approx(0.3, rel=0.05)
+        # sigma = level x tactile_scale (a taxel at 20 kPa in pad32's newton unit)
+        assert diff.std() == pytest.approx(0.3 * a.get_wrapper_attr("tactile_scale"), rel=0.05)
         oa2, _ = a.reset(seed=5)
         np.testing.assert_array_equal(oa["tactile"], oa2["tactile"])
         assert a.get_wrapper_attr("tactile_channels") == 3

@@ -295,7 +295,8 @@ def test_observation_matches_its_space_and_the_state():
         width = 2 * M.HOLDER_GEOMETRY[u.holder][1]
         np.testing.assert_allclose(obs["proprio"][:3], u.gripper_pos(), atol=1e-6)
         assert width - 0.004 < obs["proprio"][3] < width  # pads on the holder, sunk ~1.5 mm each
-        assert obs["tactile"][0].max() > 0.1 and obs["tactile"][3].max() > 0.1  # the grasp
+        scale = u.tactile_scale  # a firm grasp in pad32's unit
+        assert obs["tactile"][0].max() > 0.3 * scale and obs["tactile"][3].max() > 0.3 * scale
         raw = u.reader.read_raw(u.data)  # the pads carry the object: shear along pad y (up)
         assert raw[2].sum() + raw[5].sum() == pytest.approx(-u.object_mass() * 9.81, abs=0.02)
         renderer, model = u._renderer, u.model
@@ -332,7 +333,8 @@ def test_noisy_variant_is_m3l_with_noise_and_seeded():
     try:
         oa, _ = a.reset(seed=5)
         ob, _ = b.reset(seed=5)
-        assert (oa["tactile"] - ob["tactile"]).std() == pytest.approx(0.3, rel=0.05)
+        scale = a.get_wrapper_attr("tactile_scale")  # sigma = level x a firm grasp's reading
+        assert (oa["tactile"] - ob["tactile"]).std() == pytest.approx(0.3 * scale, rel=0.05)
         oa2, _ = a.reset(seed=5)
         np.testing.assert_array_equal(oa["tactile"], oa2["tactile"])
         np.testing.assert_array_equal(oa["proprio"], ob["proprio"])  # proprio is not noised

@@ -214,7 +214,9 @@ def test_noise_option_wraps_env():
     try:
         assert env.tactile_channels == 3
         obs, _ = env.reset(seed=0)
-        assert obs["tactile"].std() > 0.05  # noise on the (zero) tactile image
+        # noise on the (zero) tactile image: sigma = level x tactile_scale
+        scale = env.get_wrapper_attr("tactile_scale")
+        assert obs["tactile"].std() == pytest.approx(0.1 * scale, rel=0.1)
     finally:
         env.close()
 

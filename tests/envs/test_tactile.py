@@ -231,17 +231,15 @@ def test_dense_footprint_and_force_match():
     assert force == pytest.approx(MASS * G, rel=1e-6)
     assert raw[0].sum(dtype=np.float64) == pytest.approx(force, rel=1e-6)
     assert abs(raw[1].sum()) < 1e-6 and abs(raw[2].sum()) < 1e-6  # no tangential load at rest
-    # the observation: symlog of each taxel's pressure in units of PRESSURE_REF (20 kPa)
-    hx, hy = pads[0].half_size
-    area = 4 * hx * hy / 1024  # m^2 per taxel of the 32x32 grid
-    np.testing.assert_allclose(reader.read(data), symlog(raw / (PRESSURE_REF * area)), rtol=1e-5)
+    # pad32's observation: symlog of newtons per taxel
+    np.testing.assert_allclose(reader.read(data), symlog(raw), rtol=1e-6)
 
 
 def test_pressure_unit_known_value():
-    """The observation is symlog of pressure in PRESSURE_REF units, whatever the pad size and grid:
-    undoing symlog and multiplying by PRESSURE_REF x taxel area gives back the object's weight."""
+    """pad32-pressure observes symlog of pressure in PRESSURE_REF units, whatever the pad size and
+    grid: undoing symlog and multiplying by PRESSURE_REF x taxel area gives back the weight."""
     for half, res in (((0.01, 0.01), (32, 32)), ((0.012, 0.006), (16, 8))):
-        pad = PadConfig("p0", "finger", half_size=half, resolution=res)
+        pad = PadConfig("p0", "finger", half_size=half, resolution=res, sensor_model="pad32-pressure")
         model, data, pads = _scene(pos=(0.0, 0.0), pad=pad)
         reader = TactileReader(model, pads)
         _settle(model, data)
@@ -250,6 +248,17 @@ def test_pressure_unit_known_value():
         obs = reader.read(data)
         weight = np.expm1(obs[0].astype(np.float64)).sum() * PRESSURE_REF * area
         assert weight == pytest.approx(MASS * G, rel=1e-4)
+        assert reader.reference_value == pytest.approx(np.log(2.0))
+
+
+def test_reference_value_is_a_firm_grasp_in_each_unit():
+    """reference_value = the reading of a taxel at PRESSURE_REF: pad32 symlog(PRESSURE_REF x area)."""
+    model, data, pads = _scene()
+    hx, hy = pads[0].half_size
+    assert TactileReader(model, pads).reference_value == pytest.approx(
+        float(np.log1p(PRESSURE_REF * 4 * hx * hy / 1024)), rel=1e-6)
+    model, data, pads = _scene(sensor_model="real16")
+    assert TactileReader(model, pads).reference_value == 1.0
 
 
 def test_curved_object_gives_a_band():

@@ -166,6 +166,24 @@ def test_observation_noise_statistics():
     assert env.tactile_channels == 3
 
 
+def test_observation_noise_on_touch_is_relative_to_a_firm_grasp():
+    """tactile sigma = level x the env's tactile_scale (a firm grasp's reading), as rgb's sigma is
+    level x the image range; an env without tactile_scale gets scale 1 (the test above)."""
+    inner = _Counter()
+    inner.tactile_scale = 0.02  # e.g. pad32's newton unit: a firm grasp reads ~0.014-0.02
+    env = ObservationNoise(inner, level=0.3, seed=0)
+    assert env.tactile_scale == 0.02
+    tac = np.concatenate([env.reset()[0]["tactile"].ravel() for _ in range(3)])
+    assert tac.std() == pytest.approx(0.3 * 0.02, rel=0.03)
+    real = make_env("insertion-easy", frame_stack=1, noise=0.3, render_camera=False)
+    try:
+        scale = real.get_wrapper_attr("tactile_scale")
+        area = 4 * 0.012 * 0.014 / 1024  # the insertion pads: 24 x 28 mm, 32 x 32 taxels
+        assert scale == pytest.approx(float(np.log1p(20e3 * area)), rel=1e-5)
+    finally:
+        real.close()
+
+
 def test_observation_noise_level_zero_and_negative():
     env = ObservationNoise(_Counter(), level=0.0)
     obs, _ = env.reset()

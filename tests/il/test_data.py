@@ -289,15 +289,3 @@ def test_epoch_order_segments_are_consecutive_windows_of_one_episode():
         assert len({int(index[i, 0]) for i in run}) == 1
         assert np.array_equal(index[run, 1], index[run[0], 1] + np.arange(len(run)))
     assert max(len(r) for r in segs) == 4
-
-
-def test_format_1_tactile_is_refused(tmp_path):
-    """Format 1 stored tactile as symlog newtons per taxel: opening it names the unit change."""
-    import zarr
-
-    write(tmp_path / "d.zarr", [3])
-    assert open_demos(tmp_path / "d.zarr").attrs["version"] == 2
-    root = zarr.open_group(str(tmp_path / "d.zarr"), mode="a")
-    root.attrs["vitas_demo"] = {**dict(root.attrs["vitas_demo"]), "version": 1}
-    with pytest.raises(DemoDataError, match="format 1.*20 kPa.*vitas collect"):
-        open_demos(tmp_path / "d.zarr")

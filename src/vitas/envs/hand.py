@@ -247,6 +247,7 @@ class ShadowHandRotateEnv(gym.Env):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 25}
     tactile_channels: int = 3
+    tactile_scale: float = float(np.log(2.0))  # a firm 1 N zone contact after symlog (noise unit)
 
     def __init__(self, config: HandTaskConfig) -> None:
         import importlib

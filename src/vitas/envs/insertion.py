@@ -198,6 +198,7 @@ class InsertionEnv(gym.Env):
         self.data = mujoco.MjData(self.model)
         self.reader = TactileReader(self.model, self.pads)
         self.tactile_channels: int = self.reader.channels
+        self.tactile_scale: float = self.reader.reference_value  # a firm grasp (noise unit)
         m = self.model
         self._jnt = {n: m.joint(n).qposadr[0] for n in ("gx", "gy", "gz", "fl", "fr")}
         self._dof = {n: m.joint(n).dofadr[0] for n in ("gx", "gy", "gz", "fl", "fr")}

@@ -311,6 +311,7 @@ class InsertionM3LEnv(gym.Env):
         self.data = mujoco.MjData(self.model)
         self.reader = TactileReader(self.model, self.pads)
         self.tactile_channels: int = self.reader.channels
+        self.tactile_scale: float = self.reader.reference_value  # a firm grasp (noise unit)
         m = self.model
         names = ("gx", "gy", "gz", "fl", "fr")
         self._jnt = {n: int(m.joint(n).qposadr[0]) for n in names}

@@ -29,13 +29,14 @@ How a pad works (see docs/envs.md, "Tactile pads"):
 
 Sensor models:
 * ``pad32``: 3 channels (normal, shear_x, shear_y) on a ``resolution`` grid (default 32x32).
-  ``read`` = ``symlog(read_raw / (PRESSURE_REF * taxel_area))``: each taxel's force as a pressure
-  in units of ``PRESSURE_REF`` = 20 kPa, then symlog. The unit is chosen so that a firm grasp reads
-  near 1 and the value does not depend on the grid resolution or the pad size (measured with the
-  scripted experts: the grasp's median taxel is 21 kPa on insertion, 28 kPa on wipe, 78 kPa on
-  stack's small pads, i.e. 0.73, 0.86 and 1.57 after symlog; docs/envs.md "Tactile scale"). The
-  observation is then on the same order as the [0, 1] image the encoders see, so observation noise
-  of a given level means the same for both modalities (``vitas.envs.wrappers.ObservationNoise``).
+  ``read`` = ``symlog(read_raw)``: symlog of newtons per taxel, the released code's unit (it then
+  maps by (x + 1) / 2). A firm grasp reads ~0.014 per taxel on the insertion pads (docs/envs.md,
+  "Tactile scale").
+* ``pad32-pressure``: the same pad, ``read`` = ``symlog(read_raw / (PRESSURE_REF * taxel_area))``:
+  each taxel's pressure in units of ``PRESSURE_REF`` = 20 kPa, so a firm grasp reads near 1
+  whatever the pad size or grid (measured with the scripted experts: the grasp's median taxel is
+  21 kPa on insertion, 28 kPa on wipe, 78 kPa on stack's small pads, i.e. 0.73, 0.86 and 1.57).
+  Not the default: on the main job it trained worse than ``pad32`` (docs/envs.md).
 * ``real16``: a model of the real 3D-ViTaC sensor (16x16 taxels, normal pressure only): 1 channel
   on a fixed 16x16 grid (``resolution`` is ignored). ``read_raw`` = normal force per taxel in N;
   ``read`` applies the real sensor's published normalisation to simulated counts
@@ -61,8 +62,8 @@ import numpy as np
 if TYPE_CHECKING:  # pragma: no cover
     import mujoco
 
-SENSOR_MODELS = ("pad32", "real16")
-PRESSURE_REF = 20e3  # Pa: pad32 observation unit of taxel pressure (a firm grasp reads ~1)
+SENSOR_MODELS = ("pad32", "pad32-pressure", "real16")
+PRESSURE_REF = 20e3  # Pa: a firm grasp's taxel pressure (the pad32-pressure unit; noise reference)
 GEL_DEPTH = 0.0005  # m: the taxel plane lies this far above the pad surface (elastomer thickness)
 PAD_HALF_THICKNESS = 0.001  # m: half thickness of the pad collision box
 TAXREF_GROUP = 5  # geom group of the hidden reference geoms (cameras render groups 0-2 only)
@@ -93,8 +94,9 @@ class PadConfig:
         finger toward the object.
     half_size: sensing area half extents along the pad's x and y, metres.
     resolution: taxels (rows along pad y, cols along pad x) for "pad32"; "real16" uses 16x16.
-    sensor_model: "pad32" (3 channels: normal, shear_x, shear_y) or "real16" (1 channel, 16x16,
-        the real 3D-ViTaC sensor's normalisation, values in [0, 1]).
+    sensor_model: "pad32" (3 channels: normal, shear_x, shear_y, symlog newtons per taxel),
+        "pad32-pressure" (the same channels, symlog of pressure in PRESSURE_REF units) or
+        "real16" (1 channel, 16x16, the real 3D-ViTaC sensor's normalisation, values in [0, 1]).
     """
 
     name: str
@@ -136,7 +138,7 @@ class PadConfig:
 
     @property
     def channels(self) -> int:
-        return 3 if self.sensor_model == "pad32" else 1
+        return 1 if self.sensor_model == "real16" else 3
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -303,8 +305,8 @@ class TactileReader:
     """Reads the pads added by ``add_pads`` from a compiled model.
 
     ``read(data)`` -> float32 [P*C, Ht, Wt], pad-major (pad 0's C channels first); pad32: C=3
-    (normal, shear_x, shear_y), Ht=Wt=32 by default, symlog of the pressure in ``PRESSURE_REF``
-    units; real16: C=1, 16x16, values in [0, 1]. Zeros without contact. All pads of one reader
+    (normal, shear_x, shear_y), Ht=Wt=32 by default, symlog of newtons (pad32-pressure: of the
+    pressure in ``PRESSURE_REF`` units); real16: C=1, 16x16, values in [0, 1]. Zeros without contact. All pads of one reader
     must share sensor model and grid.
     """
 
@@ -323,9 +325,20 @@ class TactileReader:
         self.channels: int = pads[0].channels
         self.grid: tuple[int, int] = pads[0].grid
         self.shape: tuple[int, int, int] = (len(pads) * self.channels, *self.grid)
-        # pad32: the force per taxel that reads as pressure PRESSURE_REF, [P*C, 1, 1]
+        # the force per taxel at pressure PRESSURE_REF (a firm grasp), [P*C, 1, 1]
         ref = [PRESSURE_REF * 4 * p.half[0] * p.half[1] / (p.rows * p.cols) for p in self.pads]
         self.reference_force = np.repeat(np.asarray(ref, np.float32), self.channels)[:, None, None]
+
+    @property
+    def reference_value(self) -> float:
+        """What a taxel at pressure PRESSURE_REF (a firm grasp) reads in this sensor model's unit:
+        pad32 symlog(force) (mean over pads), pad32-pressure symlog(1), real16 1. Observation
+        noise levels are relative to it (``vitas.envs.wrappers.ObservationNoise``)."""
+        if self.sensor_model == "real16":
+            return 1.0
+        if self.sensor_model == "pad32-pressure":
+            return float(np.log(2.0))
+        return float(symlog(self.reference_force[:: self.channels, 0, 0]).mean())
 
     # -- on-demand sensor evaluation (for models stepped with mjDSBL_SENSOR set) ------------------
     def _ensure_sensors(self, data: mujoco.MjData) -> None:
@@ -379,10 +392,13 @@ class TactileReader:
         return out
 
     def read(self, data: mujoco.MjData) -> np.ndarray:
-        """float32 [P*C, Ht, Wt]: pad32 -> symlog(read_raw / reference_force) (pressure in units of
-        ``PRESSURE_REF``); real16 -> the real sensor's normalisation, values in [0, 1]."""
+        """float32 [P*C, Ht, Wt]: pad32 -> symlog(read_raw); pad32-pressure ->
+        symlog(read_raw / reference_force) (pressure in units of ``PRESSURE_REF``); real16 -> the
+        real sensor's normalisation, values in [0, 1]."""
         raw = self.read_raw(data)
         if self.sensor_model == "pad32":
+            return symlog(raw).astype(np.float32, copy=False)
+        if self.sensor_model == "pad32-pressure":
             return symlog(raw / self.reference_force).astype(np.float32, copy=False)
         return real16_normalise(raw)
 

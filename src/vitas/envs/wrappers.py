@@ -5,8 +5,9 @@ Observation noise (the paper's "noise level", Sec. IV-B2 / Fig. 6: Gaussian nois
 tactile observations), with ``level`` = sigma relative to each modality's scale:
   rgb'     = clip(round(rgb + N(0, (level * 255)^2)), 0, 255) as uint8
              (i.e. sigma = level on the [0, 1] image scale the encoders see)
-  tactile' = tactile + N(0, level^2)           (in the observation's units, where a firm grasp
-                                               reads ~1: docs/envs.md "Tactile scale")
+  tactile' = tactile + N(0, (level * s)^2)     s = the env's ``tactile_scale``: what a firm grasp
+                                               reads in its tactile unit (docs/envs.md, "Tactile
+                                               scale"; 1 if the env declares none)
   proprio  is left unchanged.
 Noise is drawn from the wrapper's own generator; ``reset(seed=s)`` re-seeds it from ``s``, so the
 same seed gives the same noisy observations.
@@ -48,6 +49,10 @@ class ObservationNoise(gym.ObservationWrapper):
             raise ValueError(f"ObservationNoise keys must be 'rgb' and/or 'tactile', got {keys}")
         self.level = level
         self.keys = tuple(keys)
+        try:  # sigma of the touch noise = level x a firm grasp's reading, like level x the image range
+            self.tactile_scale = float(env.get_wrapper_attr("tactile_scale"))
+        except AttributeError:
+            self.tactile_scale = 1.0
         space = env.observation_space
         if (
             level > 0
@@ -82,7 +87,9 @@ class ObservationNoise(gym.ObservationWrapper):
             out["rgb"] = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
         if "tactile" in out and "tactile" in self.keys:
             tac = out["tactile"]
-            noise = self._rng.standard_normal(tac.shape, dtype=np.float32) * np.float32(self.level)
+            noise = self._rng.standard_normal(tac.shape, dtype=np.float32) * np.float32(
+                self.level * self.tactile_scale
+            )
             out["tactile"] = (tac + noise).astype(np.float32, copy=False)
         return out
 

@@ -3,7 +3,7 @@
 On disk (a zarr v2-format group, readable with zarr-python 2 and 3; schema in docs/data.md)::
 
   demos.zarr/
-    .zattrs                  {"vitas_demo": {"version": 2, "task", "env_options", "keys": {...}}}
+    .zattrs                  {"vitas_demo": {"version": 1, "task", "env_options", "keys": {...}}}
     data/<key>               every episode's steps concatenated on axis 0 (chunked, Blosc-zstd)
     meta/episode_ends        int64 [E]: end index (exclusive) of each episode in data/*
     meta/episode_seeds       int64 [>= E]: the reset seed of each episode
@@ -32,13 +32,13 @@ from typing import Any
 import numpy as np
 import torch
 
-FORMAT_VERSION = 2  # 2: pad32 tactile in pressure units (vitas.envs.tactile.PRESSURE_REF); 1: symlog N
+FORMAT_VERSION = 1
 # Per-step layout of every key vitas writes: (dtype, rank of one step, description)
 KEY_SCHEMA: dict[str, tuple[str, int, str]] = {
     "rgb": ("uint8", 3, "head camera [H, W, 3] (the env observation 'rgb')"),
     "rgb_wrist": ("uint8", 3, "wrist camera [H, W, 3] (robot0_eye_in_hand)"),
     "rgb_side": ("uint8", 3, "side camera [H, W, 3]"),
-    "tactile": ("float32", 3, "tactile maps [P*C, 32, 32] as observed (vitas.envs.tactile), pad-major"),
+    "tactile": ("float32", 3, "tactile maps [P*C, 32, 32], symlog-processed, pad-major"),
     "proprio": ("float32", 1, "proprioception [D]"),
     "action": ("float32", 1, "action applied after this step's observation [A], in [-1, 1]"),
 }
@@ -284,12 +284,6 @@ def open_demos(
     if len(set(img.values())) > 1:
         raise DemoDataError(f"{p}: camera frames differ in shape: {img}")
     attrs = dict(root.attrs.get("vitas_demo", {}))
-    if "tactile" in keys and attrs.get("version") == 1:
-        raise DemoDataError(
-            f"{p}: collected by vitas with format 1, whose tactile maps are symlog newtons per taxel; "
-            "the environments now observe pressure in 20 kPa units (docs/envs.md, 'Tactile scale'): "
-            "collect the demonstrations again with `vitas collect`"
-        )
     if validate_values:
         for k in keys:
             if not np.issubdtype(root["data"][k].dtype, np.floating):

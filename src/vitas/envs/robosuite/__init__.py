@@ -15,7 +15,7 @@ The model is compiled once; resets only reset the MuJoCo data (``hard_reset=Fals
 Observation (one step, no frame stacking; see ``vitas.envs``):
   "rgb"      uint8   [H, W, 3]      ``mujoco.Renderer`` frame of option ``camera``, right side up
                                     (all zeros with ``render_camera=False``)
-  "tactile"  float32 [P*C, Ht, Wt]  P pads (2; 4 for dual-arm-lift), pad-major, symlog of 20 kPa pressure units
+  "tactile"  float32 [P*C, Ht, Wt]  P pads (2; 4 for dual-arm-lift), pad-major, symlog'd
   "proprio"  float32 [D]            per arm: eef pos (3, world, m), eef quat (4, xyzw, world),
                                     gripper finger qpos (2; 0 for the wiping tool), arms in order
                                     robot0, robot1 -> D = 9 (single Panda), 18 (two), 7 (wipe)

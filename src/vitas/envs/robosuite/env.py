@@ -90,6 +90,7 @@ class RobosuiteTactileEnv(gym.Env):
         self._model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
         self._reader = TactileReader(self._model, self._pads)
         self.tactile_channels = int(self._reader.channels)
+        self.tactile_scale = self._reader.reference_value  # a firm grasp (noise unit)
 
         cams = [
             mujoco.mj_id2name(self._model, mujoco.mjtObj.mjOBJ_CAMERA, i)

@@ -6,8 +6,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from vitas.envs.tactile import SENSOR_MODELS
+
 FRONT_CAMERA = "vitas_front"
-TACTILE_MODELS = ("pad32", "real16")
+TACTILE_MODELS = SENSOR_MODELS  # vitas.envs.tactile
 # Geom groups drawn by our camera: robosuite puts visual geoms in group 1, collision geoms in
 # group 0 and the controller's target markers in group 2; vitas.envs.tactile's pad boxes are in
 # group 1 (visible: they are the finger's surface) and its taxel reference geoms in group 5.

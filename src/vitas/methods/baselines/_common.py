@@ -114,7 +114,7 @@ def contact_labels(tactile: Tensor, pads: int, channels: int, threshold: float) 
     """Contact label per sample and frame: float [B, F] in {0, 1}.
 
     1 where the sum over pads and taxels of the normal channel (channel 0 of each pad, in the
-    observation's units: pad32 pressure in 20 kPa units after symlog) exceeds ``threshold``. This replaces VTT's "force norm above a
+    observation's units, e.g. pad32's symlog newtons) exceeds ``threshold``. This replaces VTT's "force norm above a
     threshold" and Lee et al.'s contact flag, which come from a force/torque sensor here absent.
     """
     b, f, _, h, w = tactile.shape
