@@ -74,6 +74,8 @@ EXPECTED = {
         {"loss_con", "loss_recon", "loss_kl"},
         {"vision", "tactile", "cvae"},
     ),
+    "vitas-block-con-grad": ({"loss_con", "loss_recon", "loss_kl"}, {"vision", "tactile", "cvae"}),
+    "vitas-block-cvae-grad": ({"loss_con", "loss_recon", "loss_kl"}, {"vision", "tactile", "cvae"}),
     "cnn": (set(), {"vision", "tactile"}),
 }
 
@@ -84,7 +86,7 @@ def test_every_vitas_family_method_is_covered():
     assert fam == set(EXPECTED)
     assert {n for n in EXPECTED if method_info(n).family == "ablation"} == {
         "vitas-no-tactile", "vitas-unified", "vitas-shared-encoder", "vitas-no-contrastive",
-        "vitas-no-cvae", "vitas-time-contrastive",
+        "vitas-no-cvae", "vitas-time-contrastive", "vitas-block-con-grad", "vitas-block-cvae-grad",
     }
 
 
@@ -279,3 +281,25 @@ def test_time_contrastive_needs_the_rollout_indices():
     m = build_method("vitas-time-contrastive", SPECS["gripper"], **SMALL)
     with pytest.raises(ValueError, match="env_index"):
         m(make_obs(SPECS["gripper"], 4), BatchInfo(update_index=1))
+
+
+@pytest.mark.parametrize(
+    "name, blocked, trained",
+    [("vitas-block-con-grad", "loss_con", {"proj_t"}),  # phase 1: the touch side's head
+     ("vitas-block-cvae-grad", "loss_recon", {"cvae"}),
+     ("vitas-block-cvae-grad", "loss_kl", {"cvae"})],
+)
+def test_gradient_blocking_ablations(name, blocked, trained):
+    """Fig. 6 (c): the blocked loss gives exactly zero gradient to both encoders and a non-zero
+    one to its own networks; the unblocked method sends the same loss into the encoders."""
+    torch.manual_seed(0)
+    obs = make_obs(SPECS["gripper"], 12)
+    m = build_method(name, SPECS["gripper"], **SMALL)
+    m(obs, make_info(12)).losses[blocked].backward()
+    enc = [p for mod in (m.vision, m.tactile) for p in mod.parameters()]
+    assert all(p.grad is None or torch.count_nonzero(p.grad) == 0 for p in enc)
+    assert _modules_with_grad(m) == trained
+    torch.manual_seed(0)
+    ref = build_method("vitas", SPECS["gripper"], **SMALL)
+    ref(obs, make_info(12)).losses[blocked].backward()
+    assert {"vision", "tactile"} & _modules_with_grad(ref)

@@ -114,6 +114,12 @@ class ViTaSConfig:
     flattened 8x8x256 token maps (16384 -> 1024); vitas projects the embeddings it contrasts"""
     proj_dim: int = 0
     """output size of the projection head(s); 0: embed_dim"""
+    block_con_grad: bool = False
+    """the paper's Fig. 6 (c) ablation: L_CON gives no gradient to the encoders (it still trains
+    the projection heads); policy and CVAE losses still train the encoders"""
+    block_vae_grad: bool = False
+    """the paper's Fig. 6 (c) ablation: L_VAE gives no gradient to the encoders (the condition c
+    is detached); the CVAE's own networks still train"""
 
     def __post_init__(self) -> None:
         check_int("embed_dim", self.embed_dim, lo=1)
@@ -132,7 +138,7 @@ class ViTaSConfig:
         check_int("tc_segment", self.tc_segment, lo=1)
         check_int("proj_dim", self.proj_dim, lo=0)
         for flag in ("use_tactile", "unified", "use_cvae", "use_proprio", "projection",
-                     "projection_shared"):
+                     "projection_shared", "block_con_grad", "block_vae_grad"):
             check(isinstance(getattr(self, flag), bool), flag, getattr(self, flag), "true | false")
         if self.unified:  # legacy spelling of the weight-shared two-branch encoder
             if self.encoder not in ("separate", "shared"):
@@ -302,7 +308,10 @@ class ViTaSRepresentation(Method):
         rv, rt = v, t  # the space retrieval is measured in: L_CON's (projected) one
         if self.contrastive:
             assert t is not None
-            rv, rt = self.project(v, t)
+            if cfg.block_con_grad:  # Fig. 6 (c): L_CON stops at the projection heads
+                rv, rt = self.project(v.detach(), t.detach())
+            else:
+                rv, rt = self.project(v, t)
             con, u = self._contrastive_terms(rv, rt, info)
             out.losses["loss_con"] = cfg.lam * con
             out.metrics["raw_loss_con"] = con.detach()
@@ -314,6 +323,8 @@ class ViTaSRepresentation(Method):
                 out.metrics["retrieval_v2t_top1"] = hits.float().mean()
         if self.cvae is not None:
             c = v if t is None else torch.cat([v, t], dim=1)  # fused feature c: grads to both
+            if cfg.block_vae_grad:  # Fig. 6 (c): L_VAE trains the CVAE only
+                c = c.detach()
             n = min(cfg.cvae_batch, c.shape[0]) if cfg.cvae_batch else c.shape[0]
             c = c[:n]  # cvae_batch: an unbiased subsample of the (shuffled) minibatch
             frame = self.current_frame({"rgb": obs["rgb"][:n]})
@@ -402,6 +413,16 @@ _VARIANTS: dict[str, tuple[dict[str, Any], str, str, str, dict[str, Any]]] = {
     "vitas-time-contrastive": (
         {"variant": "time"}, "ablation",
         "ablation TC: temporal neighbours as positives instead of top-K", "Table V, TC", _CPU,
+    ),
+    "vitas-block-con-grad": (
+        {"block_con_grad": True}, "ablation",
+        "L_CON blocked from the encoders (it trains only its heads); CVAE and policy train them",
+        "Fig. 6 (c), Sec. IV-E", _CPU,
+    ),
+    "vitas-block-cvae-grad": (
+        {"block_vae_grad": True}, "ablation",
+        "L_VAE blocked from the encoders (the CVAE itself still trains); L_CON and policy train them",
+        "Fig. 6 (c), Sec. IV-E", _CPU,
     ),
     "cnn": (
         {"lam": 0.0, "use_cvae": False}, "reference",
