@@ -407,12 +407,23 @@ def real16_normalise(raw: np.ndarray) -> np.ndarray:
     """The real 3D-ViTaC pipeline on simulated counts, per pad frame.
 
     raw: float32 [P, 16, 16] normal force per taxel (N). counts = REAL16_COUNTS_PER_NEWTON * raw
-    (zero baseline), v = clip(counts - 12, 0, 100), divided by the frame maximum, or by 60 when the
-    maximum is below 12. Returns float32 [P, 16, 16] in [0, 1].
+    (zero baseline), then ``real16_normalise_counts``. Returns float32 [P, 16, 16] in [0, 1].
     """
-    v = np.clip(
-        np.asarray(raw, np.float64) * REAL16_COUNTS_PER_NEWTON - REAL16_THRESHOLD, 0.0, REAL16_CLIP
-    )
+    return real16_normalise_counts(np.asarray(raw, np.float64) * REAL16_COUNTS_PER_NEWTON)
+
+
+def real16_normalise_counts(counts: np.ndarray, baseline: np.ndarray | None = None) -> np.ndarray:
+    """The published 3D-ViTaC preprocessing, shared by the simulated and the real sensor.
+
+    counts: [P, H, W] sensor counts (any numeric dtype); baseline: [P, H, W] (or broadcastable)
+    per-taxel rest reading, None = 0 (the simulated sensor; the real one uses the median of its
+    first 30 frames). v = clip(counts - baseline - 12, 0, 100), divided by the frame maximum, or
+    by 60 when the maximum is below 12. Returns float32 [P, H, W] in [0, 1].
+    """
+    c = np.asarray(counts, np.float64)
+    if baseline is not None:
+        c = c - np.asarray(baseline, np.float64)
+    v = np.clip(c - REAL16_THRESHOLD, 0.0, REAL16_CLIP)
     out = np.zeros_like(v)
     for i in range(v.shape[0]):
         m = v[i].max()
