@@ -26,8 +26,9 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO
 @pytest.mark.parametrize("method", list_methods())
 def test_train_smoke_every_method(method, preset, tmp_path):
     run = tmp_path / "run"
-    # paper sizes (up to 9 frames through a ViT): one iteration of 2 x 32 steps
-    steps, per_env = (256, 64) if preset == "cpu" else (64, 32)
+    # paper sizes (VTT: 9 frames through a transformer, ~4 min per 64 steps on a loaded core):
+    # one iteration of 2 x 16 steps
+    steps, per_env = (256, 64) if preset == "cpu" else (32, 16)
     args = [
         "train", "--task", "insertion-easy", "--method", method, "--seed", "0",
         "--preset", preset, "--total-steps", str(steps), "--num-envs", "2",
