@@ -86,6 +86,10 @@ _FORBIDDEN["vitas.experiments.trial"] = ("vitas.rl", "vitas.il", "vitas.methods"
                                          "vitas.experiments.report")
 _FORBIDDEN["vitas.experiments.report"] = ("vitas.rl", "vitas.il", "vitas.methods", "vitas.envs",
                                           "vitas.experiments.sweep")
+# vitas.robot (recordings, import, LeRobot, tactile reader) sits beside rl / il, above envs and
+# il.data: no layer below imports it, and it imports neither rl nor experiments
+_FORBIDDEN = {k: (*v, "vitas.robot") for k, v in _FORBIDDEN.items()}
+_FORBIDDEN["vitas.robot"] = ("vitas.rl", "vitas.experiments")
 
 
 def test_layers_import_only_downward():

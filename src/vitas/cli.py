@@ -21,6 +21,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval-il": ("vitas.il.evaluate:main", "evaluate a Diffusion Policy run"),
     "sweep": ("vitas.experiments.sweep:main", "run a task x method x seed grid on Ray (resumable)"),
     "report": ("vitas.experiments.report:main", "tables, statistics and curves of run folders"),
+    "import-demos": ("vitas.robot.importer:main", "teleoperation recording -> demos.zarr (docs/robot.md)"),
+    "lerobot": ("vitas.robot.lerobot:main", "export / import a LeRobot v3 dataset (docs/robot.md)"),
+    "export": ("vitas.export:main", "export a run's policy as a self-contained bundle folder"),
+    "serve": ("vitas.serve:main", "serve a policy bundle to a robot (WebSocket + msgpack)"),
 }
 
 
