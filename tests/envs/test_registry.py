@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -76,8 +78,12 @@ def _identity(env: gym.Env, task: str) -> tuple:
         e = e.env
     if family == "robosuite":
         return (inner.task.name, noise)
+    if task == "block-spin":
+        return (inner.config.axis, inner.config.success_angle, noise)
     if family == "hand":
         return (inner.config.object, inner.config.random_target, noise)
+    if task == "mobile-catch":
+        return (inner.objects, inner.max_episode_steps, noise)
     return (inner.peg_shapes, inner.max_episode_steps, inner.clearance, noise)
 
 
@@ -92,6 +98,8 @@ EXPECTED_IDENTITY = {
     "pen-rotate": ("pen", False, 0.0),
     "pen-rotate-random": ("pen", True, 0.0),
     **{t: (t, 0.0) for t in ROBOSUITE_TASKS},
+    "mobile-catch": (("box", "cylinder", "sphere", "ellipsoid", "capsule"), 63, 0.0),
+    "block-spin": ("z", math.pi, 0.0),
 }
 
 

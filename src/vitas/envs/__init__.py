@@ -18,9 +18,11 @@ from typing import Any
 import gymnasium as gym
 
 # Task families register themselves on import (each keeps its simulator import lazy).
+import vitas.envs.block_spin  # noqa: F401
 import vitas.envs.hand
 import vitas.envs.insertion
 import vitas.envs.insertion_m3l
+import vitas.envs.mobile_catch
 import vitas.envs.robosuite  # noqa: F401
 from vitas.envs.registry import (
     EXPERT_MAX_STEPS,
