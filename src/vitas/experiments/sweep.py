@@ -416,6 +416,9 @@ def run_sweep(
             )
             grid = tuner.fit()
             for r in grid:
+                if not r.config:  # a trial Tune never started or lost on Ctrl-C: the folders tell
+                    interrupted = True
+                    continue
                 rel = r.config["job"]["run"]["rel"]
                 if r.error is not None:
                     results[rel] = {"status": "failed", "rel": rel, "error": str(r.error)[:500]}
