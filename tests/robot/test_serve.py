@@ -221,7 +221,10 @@ def test_the_vitas_serve_command(bundle_dir):
         port = s.getsockname()[1]
     proc = subprocess.Popen([sys.executable, "-m", "vitas.cli", "serve", str(bundle_dir), "--port", str(port),
                              "--num-inference-steps", "2"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+                            env={**os.environ, "OMP_NUM_THREADS": "1"},
+                            # a shell's background job inherits SIGINT ignored, and Python then
+                            # never turns Ctrl-C into KeyboardInterrupt: give the server the default
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         while True:  # no time limit: a slow machine only waits longer; a crash ends the loop
             try:
@@ -237,11 +240,8 @@ def test_the_vitas_serve_command(bundle_dir):
         try:
             proc.wait(60)
         except subprocess.TimeoutExpired:
-            # Once (1 of ~6 runs, on a machine loaded by two training runs) one Ctrl-C did not end
-            # the server within 60 s; a second Ctrl-C (asyncio's "interrupt now") ends it. Not
-            # diagnosed yet: see the session note.
-            proc.send_signal(signal.SIGINT)
-            proc.wait(60)
+            proc.kill()
+            raise
     err = proc.stderr.read().decode()
     assert proc.returncode == 130, err[-2000:]
     assert f"ws://127.0.0.1:{port}" in err and "interrupted" in err
