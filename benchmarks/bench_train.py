@@ -31,6 +31,7 @@ benchmarks/_machine.py).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
 import statistics
@@ -59,6 +60,7 @@ TASK = "insertion-easy"
 PRECISION = "auto"  # encoder compute precision of every vitas config here (--precision)
 THREADS = 2  # torch threads of every training run here (--threads)
 METHOD_OPTIONS: tuple[str, ...] = ()  # --method-options of the ViTaS training runs
+TRAIN_OPTIONS: dict[str, object] = {}  # --train-options of every training run (section train)
 ROWS: list[tuple[str, str, str]] = []  # (section, measurement, value)
 
 
@@ -105,6 +107,7 @@ def bench_train_cpu(iterations: int, method: str = "vitas") -> float:
         method_options=METHOD_OPTIONS if method == "vitas" else (),
         total_steps=base.batch_size * iterations,
         checkpoint_every=10**9,
+        **TRAIN_OPTIONS,
     )
     tr = Trainer(cfg, torch.device("cpu"))
     try:
@@ -121,10 +124,13 @@ def bench_train_cpu(iterations: int, method: str = "vitas") -> float:
     roll = statistics.mean(r["perf/rollout_s"] for r in recs)
     upd = statistics.mean(r["perf/update_s"] for r in recs)
     opts = f" {' '.join(cfg.method_options)}" if cfg.method_options else ""
+    epochs = f"{cfg.update_epochs} epochs"
+    if cfg.encoder_epochs not in (0, cfg.update_epochs):
+        epochs += f", {cfg.encoder_epochs} with the encoders"
     row(
         "train",
         f"cpu preset, method {method}{opts} ({cfg.num_envs}x{cfg.num_steps}, mb "
-        f"{cfg.minibatch_size}, {cfg.update_epochs} epochs), {iterations} iterations",
+        f"{cfg.minibatch_size}, {epochs}), {iterations} iterations",
         f"{sps:.0f} steps/s (rollout {roll:.1f} s + update {upd:.1f} s per {cfg.batch_size} steps)",
     )
     return sps
@@ -434,6 +440,21 @@ def bench_memory(iterations: int) -> None:
     )
 
 
+def _parse_train_options(items: list[str]) -> dict[str, object]:
+    """["encoder_epochs=2", "vector=async"] -> {"encoder_epochs": 2, "vector": "async"} (values
+    read as JSON where they parse, else kept as strings)."""
+    out: dict[str, object] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--train-options takes KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(text)
+        except json.JSONDecodeError:
+            out[key] = text
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument(
@@ -451,6 +472,10 @@ def main(argv: list[str] | None = None) -> int:
         "--method-options", nargs="*", default=[], metavar="K=V",
         help="method options of the ViTaS training runs (section train), e.g. cvae_batch=32",
     )
+    p.add_argument(
+        "--train-options", nargs="*", default=[], metavar="K=V",
+        help="TrainConfig fields of the training runs (section train), e.g. encoder_epochs=2",
+    )
     p.add_argument("--markdown", default=None, help="write the table to this file")
     p.add_argument(
         "--precision", default="auto", help="encoder precision of our runs: auto | fp32 | bf16"
@@ -460,6 +485,7 @@ def main(argv: list[str] | None = None) -> int:
     global PRECISION, THREADS, METHOD_OPTIONS
     PRECISION, THREADS = args.precision, args.threads
     METHOD_OPTIONS = tuple(args.method_options)
+    TRAIN_OPTIONS.update(_parse_train_options(args.train_options))
     torch.set_num_threads(args.threads)
     machine = machine_line(yardstick=not args.no_yardstick, precision=args.precision)
     only = set(args.only.split(","))

@@ -260,3 +260,20 @@ def test_defaults_are_the_paper_preset_and_embed_128():
     for enc in (v, t):
         assert enc.trunk[0].out_channels == SIZES["paper"].channels[0] == 32
         assert enc.head[0].out_features == 128 and enc.head[1].normalized_shape == (128,)
+
+
+def test_lite_size_is_small_with_a_stride_two_last_tactile_conv():
+    small = TactileEncoder(frames=4, pads=6, channels=3, height=32, width=32, embed_dim=8, size="small")
+    lite = TactileEncoder(frames=4, pads=6, channels=3, height=32, width=32, embed_dim=8, size="lite")
+    def layout(t):
+        return [(m.in_channels, m.out_channels, m.kernel_size, m.stride)
+                for m in t.trunk if isinstance(m, nn.Conv2d)]
+    assert layout(lite)[:2] == layout(small)[:2]
+    assert layout(lite)[2] == (32, 64, (3, 3), (2, 2)) and layout(small)[2][3] == (1, 1)
+    # 32x32 pads -> 16 -> 8 -> 4: the head reads 6 pads x 64 x 4 x 4 (small: x 8 x 8)
+    assert lite.head[0].in_features == 6 * 64 * 4 * 4 == small.head[0].in_features // 4
+    out = lite(torch.randn(3, 4, 18, 32, 32))
+    assert out.shape == (3, 8)
+    # the vision encoder of "lite" is the "small" one
+    assert SIZES["lite"].channels == SIZES["small"].channels
+    assert SIZES["lite"].token_dim == SIZES["small"].token_dim

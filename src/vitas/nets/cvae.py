@@ -20,6 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+
 @dataclass(frozen=True)
 class CVAESize:
     """Widths and layout of the CVAE's conv stacks."""

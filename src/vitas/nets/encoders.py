@@ -6,6 +6,9 @@ concatenation of the two (plus proprioception where a task has it, see vitas.met
 Size presets (channels of the strided conv stack):
   "paper": the released code's encoders (image 32-64-128 + 1x1 to 256, tactile 32-64-128).
   "small": a CPU preset (16-32-64 + 1x1 to 32): ~8x fewer FLOPs, used by the cpu training preset.
+  "lite":  "small" with a stride-2 last tactile conv (8x8 -> 4x4 pad maps): the tactile encoder
+           computes ~2.5x fewer FLOPs and its head reads a 4x smaller weight matrix
+           (docs/benchmarks.md, "The float32 path").
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ class EncoderSize:
     channels: tuple[int, int, int]  # conv stack widths
     token_dim: int  # 1x1 conv width of the image token map (the released code: 256)
     token_act: bool  # ReLU after the 1x1 token conv (the released code has none)
+    tactile_stride: int = 1  # stride of the tactile encoder's last conv (k3)
 
 
 SIZES: dict[str, EncoderSize] = {
@@ -30,6 +34,7 @@ SIZES: dict[str, EncoderSize] = {
     "paper": EncoderSize(channels=(32, 64, 128), token_dim=256, token_act=False),
     # the CPU preset keeps the ReLU its measured main-job results were trained with
     "small": EncoderSize(channels=(16, 32, 64), token_dim=32, token_act=True),
+    "lite": EncoderSize(channels=(16, 32, 64), token_dim=32, token_act=True, tactile_stride=2),
 }
 
 
@@ -100,7 +105,7 @@ class TactileEncoder(nn.Module):
     """CNN over F stacked tactile frames of P pads, each pad C x H x W, weights shared by pads.
 
     Input tactile float [B, F, P*C, H, W]; each pad's F*C channels go through the same conv
-    stack (Conv k4 s2, Conv k4 s2, Conv k3 s1), the pad maps are concatenated, flattened and
+    stack (Conv k4 s2, Conv k4 s2, Conv k3 with the size's ``tactile_stride``), the pad maps are concatenated, flattened and
     projected: output [B, embed_dim].
     """
 
@@ -111,12 +116,13 @@ class TactileEncoder(nn.Module):
         super().__init__()
         if pads < 1 or channels < 1:
             raise ValueError(f"need pads >= 1 and channels >= 1, got pads={pads}, channels={channels}")
-        c1, c2, c3 = get_size(size).channels
+        es = get_size(size)
+        c1, c2, c3 = es.channels
         self.frames, self.pads, self.channels = frames, pads, channels
         self.trunk = nn.Sequential(
             nn.Conv2d(frames * channels, c1, 4, 2, 1), nn.ReLU(inplace=True),
             nn.Conv2d(c1, c2, 4, 2, 1), nn.ReLU(inplace=True),
-            nn.Conv2d(c2, c3, 3, 1, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(c2, c3, 3, es.tactile_stride, 1), nn.ReLU(inplace=True),
         )
         flat = pads * _flat_dim(self.trunk, (frames * channels, height, width))
         self.head = nn.Sequential(nn.Linear(flat, embed_dim), nn.LayerNorm(embed_dim))
