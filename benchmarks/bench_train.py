@@ -125,8 +125,6 @@ def bench_train_cpu(iterations: int, method: str = "vitas") -> float:
     upd = statistics.mean(r["perf/update_s"] for r in recs)
     opts = f" {' '.join(cfg.method_options)}" if cfg.method_options else ""
     epochs = f"{cfg.update_epochs} epochs"
-    if cfg.encoder_epochs not in (0, cfg.update_epochs):
-        epochs += f", {cfg.encoder_epochs} with the encoders"
     row(
         "train",
         f"cpu preset, method {method}{opts} ({cfg.num_envs}x{cfg.num_steps}, mb "
@@ -441,7 +439,7 @@ def bench_memory(iterations: int) -> None:
 
 
 def _parse_train_options(items: list[str]) -> dict[str, object]:
-    """["encoder_epochs=2", "vector=async"] -> {"encoder_epochs": 2, "vector": "async"} (values
+    """["minibatch_size=64", "vector=async"] -> {"minibatch_size": 64, "vector": "async"} (values
     read as JSON where they parse, else kept as strings)."""
     out: dict[str, object] = {}
     for item in items:
@@ -474,7 +472,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument(
         "--train-options", nargs="*", default=[], metavar="K=V",
-        help="TrainConfig fields of the training runs (section train), e.g. encoder_epochs=2",
+        help="TrainConfig fields of the training runs (section train), e.g. minibatch_size=64",
     )
     p.add_argument("--markdown", default=None, help="write the table to this file")
     p.add_argument(

@@ -66,10 +66,6 @@ class TrainConfig:
     update_epochs: int = 8
     """passes over each rollout (cpu preset 8: with 4 the main job stayed on its 20-45%
     plateau past 60k steps on every seed tried, with 8 it left it by ~45-55k; docs/training.md)"""
-    encoder_epochs: int = 0
-    """how many of the update_epochs run the method (encoders + auxiliary losses, Eq. 8 whole);
-    the later epochs train the actor-critic heads alone on the updated encoders' features,
-    computed once per update (a few percent of a full epoch's cost). 0: every epoch (the paper)"""
     learning_rate: float = 3e-4
     """Adam learning rate (encoders, auxiliary heads and actor-critic share one optimizer)"""
     anneal_lr: bool = False
@@ -163,10 +159,6 @@ class TrainConfig:
                 f"allowed: 2..{self.batch_size}"
             )
         need(self.update_epochs >= 1, "update_epochs", "an integer >= 1")
-        need(
-            isinstance(self.encoder_epochs, int) and 0 <= self.encoder_epochs <= self.update_epochs,
-            "encoder_epochs", f"an integer in 0..update_epochs ({self.update_epochs}); 0: all",
-        )
         need(self.learning_rate > 0 and math.isfinite(self.learning_rate), "learning_rate", "> 0")
         need(self.adam_eps > 0, "adam_eps", "> 0")
         need(0.0 <= self.gamma <= 1.0, "gamma", "[0, 1]")

@@ -35,7 +35,7 @@ from torch import Tensor, nn
 from torch.distributions import Normal
 
 from vitas.config import NonFiniteLoss
-from vitas.methods.base import BatchInfo, Method, MethodOutput
+from vitas.methods.base import BatchInfo, Method
 
 
 # ---------------------------------------------------------------------------------------------
@@ -266,7 +266,6 @@ class PPOHyper:
     target_kl: float | None = None
     grad_clip: str = "per_module"  # "per_module" | "global" (see ppo_update)
     segment_length: int = 0  # Method.minibatch_segment(): 0 shuffled samples, L > 0 segments
-    encoder_epochs: int = 0  # epochs that run the method (0: all); the rest train the heads only
 
 
 @dataclass
@@ -328,23 +327,6 @@ def _check_finite(name: str, value: Tensor, update_index: int) -> None:
         raise NonFiniteLossError(name, float(value.detach().float().mean()), update_index)
 
 
-@torch.no_grad()
-def rollout_features(
-    method: Method, rollout: Rollout, device: torch.device, chunk: int = 256
-) -> Tensor:
-    """``method.encode`` of every rollout sample, [B, feature_dim], in evaluation mode (as the
-    rollout acted), ``chunk`` samples at a time; the method is back in training mode after."""
-    method.eval()
-    try:
-        parts = [
-            method.encode({k: v[s : s + chunk].to(device) for k, v in rollout.obs.items()})
-            for s in range(0, rollout.size, chunk)
-        ]
-    finally:
-        method.train()
-    return torch.cat(parts).float()
-
-
 def ppo_update(
     method: Method,
     policy: ActorCritic,
@@ -358,26 +340,15 @@ def ppo_update(
 ) -> tuple[dict[str, float], int]:
     """Run ``hp.update_epochs`` epochs of minibatch updates over ``rollout``.
 
-    The first ``hp.encoder_epochs`` epochs (0: all of them) run the method on every minibatch:
-    Eq. (8) whole, one backward pass through the encoders, their auxiliary heads and the
-    actor-critic. The remaining epochs ("heads-only") train the actor-critic alone on the policy
-    features of the updated encoders, computed once for the whole rollout
-    (``rollout_features``): the same clipped surrogate and value losses, without an encoder
-    forward or backward per minibatch, so they cost a few percent of a full epoch.
-
-    ``update_index`` is the number of method (encoder) minibatch updates done so far in the run;
-    each of them uses ``update_index + 1`` (1-based) in its BatchInfo, so T_switch (Eq. 5) counts
-    updates of the representation; heads-only minibatches do not advance it. Returns (mean of
-    each logged scalar over the minibatches that logged it, new update_index). Raises
-    NonFiniteLossError naming the term before any parameter is changed by a bad minibatch.
+    ``update_index`` is the number of minibatch updates done so far in the run; each minibatch
+    uses ``update_index + 1`` (1-based) in its BatchInfo. Returns (mean of each logged scalar
+    over the minibatches, new update_index). Raises NonFiniteLossError naming the term before
+    any parameter is changed by a bad minibatch.
     """
     method.train()
     policy.train()
     if hp.grad_clip not in ("per_module", "global"):
         raise ValueError(f"grad_clip={hp.grad_clip!r} is invalid; allowed: per_module | global")
-    if hp.encoder_epochs < 0:
-        raise ValueError(f"encoder_epochs={hp.encoder_epochs!r} is invalid; allowed: >= 0")
-    encoder_epochs = hp.update_epochs if hp.encoder_epochs == 0 else hp.encoder_epochs
     # Gradient-norm clipping. "global": one norm over every parameter. "per_module" (default):
     # the method's parameters and the actor-critic heads are clipped separately, so large
     # auxiliary-loss gradients in the encoders (e.g. L_CON with lambda = 1) cannot shrink the
@@ -389,29 +360,21 @@ def ppo_update(
     )
     n, mb = rollout.size, hp.minibatch_size
     sums: dict[str, float] = {}
-    counts: dict[str, int] = {}
-    count = heads_only = 0
+    count = 0
     clipfracs: list[float] = []
     approx_kl = torch.zeros(())
-    cached: Tensor | None = None  # policy features of the whole rollout (heads-only epochs)
-    for epoch in range(hp.update_epochs):
-        if epoch == encoder_epochs:
-            cached = rollout_features(method, rollout, device)
+    for _epoch in range(hp.update_epochs):
         batches = minibatch_indices(n, mb, generator, rollout.num_envs, hp.segment_length)
         for idx in batches:
-            if cached is None:
-                update_index += 1
-                obs = {k: v[idx].to(device, non_blocking=True) for k, v in rollout.obs.items()}
-                info = BatchInfo(
-                    update_index=update_index,
-                    env_index=rollout.env_index[idx].to(device),
-                    time_step=rollout.time_step[idx].to(device),
-                    episode_id=rollout.episode_id[idx].to(device),
-                )
-                out = method(obs, info)  # the ONE encoder forward of this minibatch
-            else:
-                out = MethodOutput(features=cached[idx.to(cached.device)])
-                heads_only += 1
+            update_index += 1
+            obs = {k: v[idx].to(device, non_blocking=True) for k, v in rollout.obs.items()}
+            info = BatchInfo(
+                update_index=update_index,
+                env_index=rollout.env_index[idx].to(device),
+                time_step=rollout.time_step[idx].to(device),
+                episode_id=rollout.episode_id[idx].to(device),
+            )
+            out = method(obs, info)  # the ONE encoder forward of this minibatch
             dist = policy.dist(out.features)
             act = rollout.actions[idx].to(device)
             newlogp = dist.log_prob(act).sum(-1)
@@ -469,13 +432,12 @@ def ppo_update(
             }
             for k, v in logged.items():
                 sums[k] = sums.get(k, 0.0) + v
-                counts[k] = counts.get(k, 0) + 1
             count += 1
             if on_minibatch is not None:
                 on_minibatch(update_index)
         if hp.target_kl is not None and float(approx_kl) > hp.target_kl:
             break
-    stats = {k: v / counts[k] for k, v in sums.items()}
+    stats = {k: v / max(count, 1) for k, v in sums.items()}
     stats["clipfrac"] = float(np.mean(clipfracs)) if clipfracs else 0.0
     var_y = float(rollout.returns.var())
     stats["explained_variance"] = (
@@ -484,5 +446,4 @@ def ppo_update(
         else 1.0 - float((rollout.returns - rollout.values).var()) / var_y
     )
     stats["minibatch_updates"] = float(count)
-    stats["heads_only_updates"] = float(heads_only)
     return stats, update_index

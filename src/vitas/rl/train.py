@@ -109,7 +109,6 @@ class Trainer:
         self.obs_norm = make_obs_normalizer(cfg, self.spec)
         self.hp = PPOHyper(
             update_epochs=cfg.update_epochs,
-            encoder_epochs=cfg.encoder_epochs,
             minibatch_size=cfg.minibatch_size,
             clip_coef=cfg.clip_coef,
             vf_coef=cfg.vf_coef,
@@ -493,13 +492,6 @@ def _stack_final_obs(infos: dict, idx: np.ndarray) -> dict[str, np.ndarray]:
 # ---------------------------------------------------------------------------------------------
 # entry point
 # ---------------------------------------------------------------------------------------------
-def _epochs_text(cfg: TrainConfig) -> str:
-    """'8 epochs' or '8 epochs, 2 with the encoders'."""
-    if cfg.encoder_epochs in (0, cfg.update_epochs):
-        return f"{cfg.update_epochs} epochs"
-    return f"{cfg.update_epochs} epochs, {cfg.encoder_epochs} with the encoders"
-
-
 def _open_run(cfg: TrainConfig, trainer: Trainer, resume_dir: Path | None) -> TrainingRun:
     """A new run folder, or ``resume_dir`` restored into ``trainer`` from its newest checkpoint."""
     kw: dict[str, Any] = {
@@ -578,7 +570,7 @@ def run_training(cfg: TrainConfig, resume_dir: Path | None = None) -> int:
         print(
             f"training {cfg.method} ({n_params / 1e6:.2f}M params) on {cfg.task} with PPO "
             f"[{cfg.preset} preset: {cfg.num_envs} envs x {cfg.num_steps} steps, minibatch "
-            f"{cfg.minibatch_size}, {_epochs_text(cfg)}] on {device}, encoders in "
+            f"{cfg.minibatch_size}, {cfg.update_epochs} epochs] on {device}, encoders in "
             f"{str(trainer.method.compute_dtype or torch.float32).replace('torch.', '')} "
             f"-> {run.path}",
             file=sys.stderr,
