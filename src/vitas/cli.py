@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "lerobot": ("vitas.robot.lerobot:main", "export / import a LeRobot v3 dataset (docs/robot.md)"),
     "export": ("vitas.export:main", "export a run's policy as a self-contained bundle folder"),
     "serve": ("vitas.serve:main", "serve a policy bundle to a robot (WebSocket + msgpack)"),
+    "figures": ("vitas.figures:main", "the paper's reconstruction figures from checkpoints"),
 }
 
 

@@ -337,14 +337,19 @@ class ViTaSRepresentation(Method):
         return out
 
     @torch.no_grad()
-    def reconstruct(self, obs: dict[str, Tensor], from_prior: bool = False) -> Tensor:
-        """CVAE reconstruction of the current frame [B, 3, H, W]; ``from_prior`` decodes z ~ N(0, I)."""
+    def reconstruct(
+        self, obs: dict[str, Tensor], from_prior: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> Tensor:
+        """CVAE reconstruction of the current frame [B, 3, H, W]; ``from_prior`` decodes z ~ N(0, I)
+        (drawn from ``generator`` when given: a seeded one makes the draw reproducible; it must
+        be on the method's device). Without ``from_prior``, z ~ q(z | o_cur, c) as in training."""
         if self.cvae is None:
             raise ValueError("this representation has no CVAE (use_cvae=False)")
         v, t = self.embed(obs)
         c = v if t is None else torch.cat([v, t], dim=1)
         if from_prior:
-            return self.cvae.sample(c)
+            return self.cvae.sample(c, generator)
         return self.cvae(self.current_frame(obs), c)[0]
 
     def config_dict(self) -> dict[str, Any]:
