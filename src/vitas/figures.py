@@ -413,7 +413,7 @@ def grid_figure(rows: list[tuple[str, np.ndarray]], col_titles: list[str], title
     for c, text in enumerate(col_titles):  # above the first row, centred on each frame
         x = c * (fw + max(1, fw // 16)) + fw / 2
         axes[0].text(x, -1.0, text, ha="center", va="bottom", fontsize=7)
-    fig.suptitle(title, fontsize=8)
+    fig.suptitle(title, fontsize=8, y=1 - 0.04 / h, va="top")  # a fixed 0.04 in from the top
     return fig
 
 
