@@ -31,7 +31,6 @@ benchmarks/_machine.py).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import statistics
@@ -47,6 +46,7 @@ from _machine import add_machine_args, machine_line
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
+from vitas.config import parse_kv
 from vitas.device import pick_precision
 from vitas.envs.vector import make_vector_env, task_env_fns
 from vitas.nets.encoders import rgb_to_float
@@ -124,11 +124,10 @@ def bench_train_cpu(iterations: int, method: str = "vitas") -> float:
     roll = statistics.mean(r["perf/rollout_s"] for r in recs)
     upd = statistics.mean(r["perf/update_s"] for r in recs)
     opts = f" {' '.join(cfg.method_options)}" if cfg.method_options else ""
-    epochs = f"{cfg.update_epochs} epochs"
     row(
         "train",
         f"cpu preset, method {method}{opts} ({cfg.num_envs}x{cfg.num_steps}, mb "
-        f"{cfg.minibatch_size}, {epochs}), {iterations} iterations",
+        f"{cfg.minibatch_size}, {cfg.update_epochs} epochs), {iterations} iterations",
         f"{sps:.0f} steps/s (rollout {roll:.1f} s + update {upd:.1f} s per {cfg.batch_size} steps)",
     )
     return sps
@@ -438,21 +437,6 @@ def bench_memory(iterations: int) -> None:
     )
 
 
-def _parse_train_options(items: list[str]) -> dict[str, object]:
-    """["minibatch_size=64", "vector=async"] -> {"minibatch_size": 64, "vector": "async"} (values
-    read as JSON where they parse, else kept as strings)."""
-    out: dict[str, object] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or not key:
-            raise SystemExit(f"--train-options takes KEY=VALUE, got {item!r}")
-        try:
-            out[key] = json.loads(text)
-        except json.JSONDecodeError:
-            out[key] = text
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument(
@@ -483,7 +467,7 @@ def main(argv: list[str] | None = None) -> int:
     global PRECISION, THREADS, METHOD_OPTIONS
     PRECISION, THREADS = args.precision, args.threads
     METHOD_OPTIONS = tuple(args.method_options)
-    TRAIN_OPTIONS.update(_parse_train_options(args.train_options))
+    TRAIN_OPTIONS.update(parse_kv(args.train_options, "--train-options"))
     torch.set_num_threads(args.threads)
     machine = machine_line(yardstick=not args.no_yardstick, precision=args.precision)
     only = set(args.only.split(","))
