@@ -21,6 +21,9 @@ Sections (each prints a table row; --markdown writes them all with the command l
            image, flattened touch + proprio) on the same envs; our training steps/s vs its, for
            ViTaS and for our PPO with plain CNN encoders ('cnn', like for like)
   memory   peak resident memory (ru_maxrss) of a `vitas train` subprocess with the defaults
+  compile  torch.compile (inductor) of the vision encoder, the tactile encoder and the CVAE
+           losses against eager on the same weights and inputs: compile seconds, forward +
+           backward ms per minibatch, largest output difference (needs a C++ compiler)
 
 The machine line (benchmarks/_machine.py, with --precision and --threads applied) comes first and
 goes into the --markdown file; --no-yardstick skips its timed part. Slow-machine emulation on
@@ -410,6 +413,56 @@ def bench_parts(reps: int) -> None:
     row("parts", "the whole minibatch update (ppo_update, 1 minibatch)", f"{1e3 * full:.1f} ms")
 
 
+def bench_compile(reps: int) -> None:
+    """torch.compile (inductor, default mode) against eager, part by part (same weights, inputs)."""
+    spec, adim = _spec()
+    cfg = preset_config("cpu", device="cpu", precision=PRECISION, torch_threads=THREADS)
+    method, _ = build_agent("vitas", cfg.method_kwargs, spec, adim, cfg, torch.device("cpu"))
+    mb = cfg.minibatch_size
+    ro = _fake_rollout(spec, adim, mb)
+    x, tac = rgb_to_float(ro.obs["rgb"]), ro.obs["tactile"]
+    frame = method.current_frame({"rgb": ro.obs["rgb"]})
+    c = torch.randn(mb, method.cvae.projector[0].in_features)
+    vis = method.vision
+
+    def vision_fn(x):
+        return vis.head(vis.trunk(x).flatten(1))
+
+    def cvae_fn(frame, c):  # the reparameterisation noise is drawn outside: comparable outputs
+        cond = method.cvae.projector(c)
+        mu, logvar = method.cvae.encode(frame, cond)
+        recon = method.cvae.decode(mu, cond)
+        return torch.nn.functional.mse_loss(recon, frame) + (mu.square().sum(1) + logvar.sum(1)).mean()
+
+    parts = {
+        "vision encoder": (vision_fn, (x,)),
+        "tactile encoder": (method.tactile, (tac,)),
+        "CVAE losses": (cvae_fn, (frame, c)),
+    }
+    for name, (fn, inputs) in parts.items():
+        compiled = torch.compile(fn)
+
+        def run(f=fn):
+            method.zero_grad(set_to_none=True)
+            with method.autocast():
+                out = f(*inputs)
+            out.float().sum().backward()
+            return out
+
+        t0 = time.perf_counter()
+        try:
+            out_c = run(compiled)
+        except Exception as e:  # no C++ toolchain, unsupported op: report, do not fail the run
+            row("compile", name, f"failed: {type(e).__name__}: {str(e).splitlines()[0][:120]}")
+            continue
+        t_compile = time.perf_counter() - t0
+        with torch.no_grad():
+            diff = (out_c.float() - fn(*inputs).float()).abs().max().item()
+        eager, comp = _median_ms(run, reps), _median_ms(lambda: run(compiled), reps)
+        row("compile", f"{name}, minibatch {mb}: eager / compiled (compile {t_compile:.0f} s, "
+            f"max |diff| {diff:.1e})", f"{eager:.1f} / {comp:.1f} ms ({eager / comp:.2f}x)")
+
+
 def bench_memory(iterations: int) -> None:
     cfg = preset_config("cpu")
     with tempfile.TemporaryDirectory() as d:
@@ -486,6 +539,8 @@ def main(argv: list[str] | None = None) -> int:
         bench_sb3(ours, args.iterations, cnn)
     if "memory" in only:
         bench_memory(args.iterations)
+    if "compile" in only:
+        bench_compile(args.reps * 3)
     if args.markdown:
         load = os.getloadavg()
         lines = [
