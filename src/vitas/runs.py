@@ -351,6 +351,7 @@ def plot_curve(
         ("charts/episodic_return", "episodic return"),
     ),
     title: str = "",
+    xlabel: str = "environment steps",
 ) -> Path:
     """Plot the given metrics of a metrics.jsonl against ``step`` into a PNG; returns its path."""
     import matplotlib
@@ -367,7 +368,7 @@ def plot_curve(
         if pts:
             xs, ys = zip(*pts)
             ax.plot(xs, ys, marker="." if len(pts) < 50 else None)
-        ax.set_xlabel("environment steps")
+        ax.set_xlabel(xlabel)
         ax.xaxis.set_major_formatter(matplotlib.ticker.EngFormatter(sep=""))  # 100k, not 100000
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)

@@ -146,7 +146,7 @@ def test_collect_train_eval_each_method(tmp_path):
     out = tmp_path / "stack.zarr"
     res = subprocess.run(
         [sys.executable, "-m", "vitas.cli", "collect", "--task", "stack", "--episodes", "2",
-         "--out", str(out)], env=env, capture_output=True, text=True, timeout=900,
+         "--out", str(out)], check=False, env=env, capture_output=True, text=True, timeout=900,
     )
     assert res.returncode == 0, res.stderr[-2000:]
     report = json.loads(res.stdout.splitlines()[0])
@@ -163,3 +163,56 @@ def test_collect_train_eval_each_method(tmp_path):
         assert rep["episodes"] == 1 and rep["method"] == method and rep["mean_steps"] == 8
         assert rep["env_options"]["max_episode_steps"] == 8
         assert 0.0 <= rep["ci95"][0] <= rep["success_rate"] <= rep["ci95"][1] <= 1.0
+
+
+def test_val_episodes_hold_out_demos_and_score_them_reproducibly(tmp_path, torch_threads):
+    """--val-episodes N: the last N demos are not trained on; their score is the same number
+    for the same weights (fixed noise) and does not move the training RNG stream (so a run with
+    held-out scoring trains exactly as the same split would without it)."""
+    torch_threads(1)
+    demos = synthetic_demos(tmp_path / "d.zarr", n_ep=4)
+    cfg = il_train.TrainILConfig(
+        demos=str(demos), max_updates=2, batch_size=4, val_episodes=1,
+        policy_options=tuple(TINY[1:]), method_options=tuple(TINY_METHOD["vitas"][1:]),
+    )
+    tr = il_train.ILTrainer(cfg, torch.device("cpu"))
+    assert set(tr.dataset.ep_ids) == {0, 1, 2}
+    assert tr.val_batches and all(set(b["episode"].tolist()) == {3} for b in tr.val_batches)
+    rng_before = torch.random.get_rng_state()
+    a, b = tr.val_loss(), tr.val_loss()
+    assert a == b and np.isfinite(a)
+    assert torch.equal(torch.random.get_rng_state(), rng_before)
+    assert tr.policy.training  # back in training mode
+    with pytest.raises(ValueError, match="val_episodes"):
+        il_train.ILTrainer(
+            il_train.TrainILConfig(demos=str(demos), val_episodes=4, policy_options=tuple(TINY[1:])),
+            torch.device("cpu"),
+        )
+    run = tmp_path / "run"
+    _train(["--demos", str(demos), "--method", "vitas", "--max-updates", "2", "--batch-size", "4",
+            "--log-every", "1", "--val-episodes", "1", "--run-dir", str(run), *TINY, *TINY_METHOD["vitas"]])
+    recs = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert all(np.isfinite(r["val/loss_diffusion"]) for r in recs) and len(recs) == 2
+
+
+@pytest.mark.slow
+def test_diffusion_loss_on_held_out_stack_demos_falls(tmp_path):
+    """Real `stack` demos (4 scripted episodes, one held out), DP w/ ViTaS at the cpu preset's
+    networks, 150 updates: the diffusion loss on the held-out episode's windows (fixed noise)
+    falls clearly below its value after the first 10 (an untrained network predicts the noise
+    with MSE ~1). Measured on an AMD EPYC: 1.00 at 10 updates, 0.79 at 60, 0.66 at 150."""
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
+    out = tmp_path / "stack.zarr"
+    res = subprocess.run(
+        [sys.executable, "-m", "vitas.cli", "collect", "--task", "stack", "--episodes", "4",
+         "--no-extra-cameras", "--out", str(out)], check=False, env=env, capture_output=True, text=True, timeout=900,
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    run = tmp_path / "run"
+    _train(["--demos", str(out), "--method", "vitas", "--max-updates", "150", "--batch-size", "32",
+            "--log-every", "10", "--val-episodes", "1", "--torch-threads", "1", "--run-dir", str(run)])
+    recs = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    val = [r["val/loss_diffusion"] for r in recs]
+    assert val[0] > 0.8, val  # after 10 updates: still near the untrained ~1
+    assert val[-1] < 0.8 * val[0], val
+    assert val[-1] < val[len(val) // 2], val  # still falling in the second half

@@ -72,6 +72,8 @@ from vitas.runs import RunFolder, TrainingRun, default_run_dir, plot_curve
 
 PROG = "vitas train-il"
 RESUME_HINT = "`vitas train-il --resume RUN_DIR` continues from the last checkpoint"
+VAL_WINDOWS = 256  # held-out windows scored per record (evenly spaced over the held-out demos)
+VAL_SEED = 12345  # noise and diffusion steps of the held-out score
 _POLICY_FIELDS = tuple(f.name for f in fields(DiffusionPolicyConfig) if f.name not in ("method", "method_options"))
 
 
@@ -117,6 +119,9 @@ class TrainILConfig:
     """EMA warm-up power (decay = 1 - (1 + step) ** -power, at most 0.9999)"""
     log_every: int = 50
     """updates between metrics records"""
+    val_episodes: int = 0
+    """hold out the last N demonstrations: never trained on (nor used for the normaliser), their
+    windows scored as val/loss_diffusion at every metrics record (fixed noise and steps)"""
     checkpoint_every: int = 1000
     """updates between checkpoints (one more at the end)"""
     keep_checkpoints: int = 3
@@ -139,7 +144,7 @@ class TrainILConfig:
         check(self.preset in ("cpu", "paper"), "preset", self.preset, "cpu | paper")
         for name in ("epochs", "batch_size", "log_every", "checkpoint_every", "keep_checkpoints"):
             check_int(name, getattr(self, name), lo=1)
-        for name in ("max_updates", "warmup_updates", "torch_threads"):
+        for name in ("max_updates", "warmup_updates", "torch_threads", "val_episodes"):
             check_int(name, getattr(self, name), lo=0)
         check_int("seed", self.seed)
         check_float("lr", self.lr, lo=0, lo_open=True)
@@ -223,9 +228,20 @@ class ILTrainer:
               f"{shapes.image_size} (the image size of the demos)")
         torch.manual_seed(cfg.seed)
         self.policy = DiffusionPolicy(pcfg, shapes).to(device)
-        self.dataset = DemoSequenceDataset(
-            buf, self.policy.obs_keys, pcfg.horizon, pcfg.n_obs_steps, pcfg.n_action_steps
-        )
+        n_val = cfg.val_episodes
+        check(n_val < buf.n_episodes, "val_episodes", n_val,
+              f"fewer than the {buf.n_episodes} demonstrations (some must remain for training)")
+        windows = (buf, self.policy.obs_keys, pcfg.horizon, pcfg.n_obs_steps, pcfg.n_action_steps)
+        self.dataset = DemoSequenceDataset(*windows, episodes=range(buf.n_episodes - n_val))
+        self.val_batches: list[dict[str, Any]] = []
+        if n_val:
+            val = DemoSequenceDataset(*windows, episodes=range(buf.n_episodes - n_val, buf.n_episodes))
+            pick = np.linspace(0, len(val) - 1, min(len(val), VAL_WINDOWS)).round().astype(int)
+            chunk = min(cfg.batch_size, len(pick))
+            self.val_batches = [
+                torch.utils.data.default_collate([val[int(i)] for i in pick[j : j + chunk]])
+                for j in range(0, len(pick) - chunk + 1, chunk)
+            ]
         self.policy.fit_normalizer(self.dataset.normalizer_data())
         n = len(self.dataset)
         self.batch_size = min(cfg.batch_size, n)
@@ -253,6 +269,22 @@ class ILTrainer:
         )
         idx = perm[b * self.batch_size : (b + 1) * self.batch_size]
         return torch.utils.data.default_collate([self.dataset[int(i)] for i in idx])
+
+    @torch.no_grad()
+    def val_loss(self) -> float:
+        """Mean diffusion loss over the held-out windows (``val_episodes``), raw weights, eval mode.
+
+        Noise and diffusion steps come from a fixed seed inside ``torch.random.fork_rng``, so the
+        number is comparable across updates and the training RNG stream (and resume) is untouched."""
+        devices = [self.device] if self.device.type == "cuda" else []
+        self.policy.eval()
+        try:
+            with torch.random.fork_rng(devices=devices):
+                torch.manual_seed(VAL_SEED)
+                losses = [self.policy.compute_loss(b)[1]["losses/loss_diffusion"] for b in self.val_batches]
+        finally:
+            self.policy.train()
+        return float(np.mean(losses))
 
     def state(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
         tensors = prefixed("model", self.policy.state_dict())
@@ -321,6 +353,8 @@ class ILTrainer:
                                "charts/lr": self.opt.param_groups[0]["lr"],
                                "charts/ema_decay": float(self.ema.cur_decay_value or 0.0),
                                "perf/updates_per_s": (self.update - n_last) / max(now - t_last, 1e-9)}
+                        if self.val_batches:
+                            rec["val/loss_diffusion"] = self.val_loss()
                         run.log(rec)
                         bar.set_postfix(loss=f"{rec['losses/loss_diffusion']:.4f}")
                         acc, t_last, n_last, last = {}, now, self.update, rec
@@ -330,8 +364,9 @@ class ILTrainer:
         finally:
             bar.close()
         plot_curve(run.metrics.path, run.folder.curve_path,
-                   panels=(("losses/loss_diffusion", "diffusion loss"), ("losses/total", "total loss")),
-                   title=f"DP ({cfg.method}) on {self.task}")
+                   panels=(("losses/loss_diffusion", "diffusion loss"), ("losses/total", "total loss"),
+                           *((("val/loss_diffusion", "held-out diffusion loss"),) if self.val_batches else ())),
+                   title=f"DP ({cfg.method}) on {self.task}", xlabel="updates")
         return {"run": str(run.path), "checkpoint": str(final), "updates": self.update, **last}
 
 
