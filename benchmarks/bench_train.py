@@ -442,7 +442,7 @@ def bench_compile(reps: int) -> None:
     for name, (fn, inputs) in parts.items():
         compiled = torch.compile(fn)
 
-        def run(f=fn):
+        def run(f=fn, inputs=inputs):
             method.zero_grad(set_to_none=True)
             with method.autocast():
                 out = f(*inputs)
@@ -452,13 +452,13 @@ def bench_compile(reps: int) -> None:
         t0 = time.perf_counter()
         try:
             out_c = run(compiled)
-        except Exception as e:  # no C++ toolchain, unsupported op: report, do not fail the run
+        except Exception as e:  # noqa: BLE001 (no C++ toolchain, unsupported op: report it)
             row("compile", name, f"failed: {type(e).__name__}: {str(e).splitlines()[0][:120]}")
             continue
         t_compile = time.perf_counter() - t0
         with torch.no_grad():
             diff = (out_c.float() - fn(*inputs).float()).abs().max().item()
-        eager, comp = _median_ms(run, reps), _median_ms(lambda: run(compiled), reps)
+        eager, comp = _median_ms(run, reps), _median_ms(lambda c=compiled: run(c), reps)
         row("compile", f"{name}, minibatch {mb}: eager / compiled (compile {t_compile:.0f} s, "
             f"max |diff| {diff:.1e})", f"{eager:.1f} / {comp:.1f} ms ({eager / comp:.2f}x)")
 
