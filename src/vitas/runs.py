@@ -30,6 +30,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from torch import Tensor
 
 from vitas.checkpoint import (
@@ -383,3 +384,19 @@ def plot_curve(
     plt.close(fig)
     tmp.replace(out)
     return out
+
+
+def write_video(path: str | Path, frames: list[np.ndarray], fps: int = 20) -> Path:
+    """Write uint8 [H, W, 3] frames to a GIF (always) or MP4 (needs imageio-ffmpeg)."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".gif":
+        imageio.mimsave(path, frames, duration=1000 / fps, loop=0)
+    else:
+        try:
+            imageio.mimsave(path, frames, fps=fps)
+        except Exception as e:
+            raise ValueError(f"cannot write video {str(path)!r} ({e}); use a .gif file name") from e
+    return path

@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 
+import imageio.v2 as imageio
 import numpy as np
 import pytest
 import torch
@@ -158,8 +159,13 @@ def test_collect_train_eval_each_method(tmp_path):
         _train(["--demos", str(out), "--method", method, "--max-updates", "3", "--batch-size", "8",
                 "--log-every", "1", "--torch-threads", "1", "--run-dir", str(run), *TINY,
                 *TINY_METHOD[method]])
-        assert il_eval.main([str(run), "--episodes", "1", "--env-options", "max_episode_steps=8"]) == 0
+        video = ["--video-dir", str(run / "video")] if method == "vitas" else []
+        assert il_eval.main([str(run), "--episodes", "1", "--env-options", "max_episode_steps=8", *video]) == 0
         rep = json.loads((run / "eval_il.json").read_text())
+        if video:  # 8 steps: a failed episode, its 9 head-camera frames 4x enlarged
+            assert set(rep["videos"]) == {"failure", "failure_seed"}
+            frames = imageio.mimread(rep["videos"]["failure"])
+            assert len(frames) == 9 and frames[0].shape[:2] == (256, 256)
         assert rep["episodes"] == 1 and rep["method"] == method and rep["mean_steps"] == 8
         assert rep["env_options"]["max_episode_steps"] == 8
         assert 0.0 <= rep["ci95"][0] <= rep["success_rate"] <= rep["ci95"][1] <= 1.0

@@ -8,7 +8,9 @@ Action chunking as in DP: the policy sees the last n_obs_steps observations (the
 repeated at the start of an episode), predicts a horizon of actions and executes
 n_action_steps of them (steps To-1 .. To-1+Na) before it is queried again. An episode
 succeeds when ``info["is_success"]`` is true at any step. Reports the success rate with a
-Wilson 95% confidence interval (``vitas.stats``); writes ``RUN/eval_il.json``. Evaluation seeds
+Wilson 95% confidence interval (``vitas.stats``); writes ``RUN/eval_il.json``; ``--video-dir D``
+also writes the head camera of the first successful and the first failed episode to
+``D/success.gif`` and ``D/failure.gif`` (4x enlarged). Evaluation seeds
 start at ``--seed`` (default 100000, away from the collection seeds 0, 1, ...). The EMA weights
 are evaluated unless ``--no-ema``. The env is made with the task options recorded at training
 (those of the demos, then train-il's ``--env-options``), updated by ``--env-options``.
@@ -35,6 +37,7 @@ from vitas.config import check_int, parse_cli, parse_kv, run_command
 from vitas.device import pick_device
 from vitas.il.collect import EXTRA_CAMERAS, CameraRig
 from vitas.il.policy import POLICY_KIND, DiffusionPolicy, load_policy
+from vitas.runs import write_video
 from vitas.stats import wilson_interval
 
 PROG = "vitas eval-il"
@@ -67,6 +70,9 @@ class EvalILConfig:
     torch_threads: int = 1
     """torch CPU threads (1: batch-1 inference gains nothing from more, and oversubscribed
     threads on a shared CPU are 10x slower; 0 = torch default)"""
+    video_dir: str | None = None
+    """write the first successful and the first failed episode (head camera) to
+    VIDEO_DIR/success.gif and VIDEO_DIR/failure.gif"""
 
     def __post_init__(self) -> None:
         check_int("episodes", self.episodes, lo=1)
@@ -79,12 +85,18 @@ class EvalILConfig:
 
 def rollout(
     env: Any, policy: DiffusionPolicy, seed: int, max_steps: int, rig: Any = None,
-    generator: torch.Generator | None = None, **predict_kw: Any,
+    generator: torch.Generator | None = None, frames: list[np.ndarray] | None = None,
+    **predict_kw: Any,
 ) -> dict[str, Any]:
-    """One episode with action chunking; returns {"success", "steps", "inference_ms"}."""
+    """One episode with action chunking; returns {"success", "steps", "inference_ms"}.
+
+    ``frames``: when given, the head camera (``obs["rgb"]``, uint8 [H, W, 3]) of every step is
+    appended to it, the reset frame first."""
     cfg = policy.config
     obs, info = env.reset(seed=seed)
     keys = policy.obs_keys
+    if frames is not None:
+        frames.append(obs["rgb"])
 
     def frame(o: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         f = dict(o)
@@ -104,6 +116,8 @@ def rollout(
             obs, _, terminated, truncated, info = env.step(np.clip(a, -1.0, 1.0))
             steps += 1
             hist.append(frame(obs))
+            if frames is not None:
+                frames.append(obs["rgb"])
             success = success or bool(info["is_success"])
             done = terminated or truncated
             if done or success or steps >= max_steps:
@@ -114,9 +128,10 @@ def rollout(
 def evaluate(
     checkpoint: Path, episodes: int, seed: int = 100000, use_ema: bool = True,
     env_options: dict[str, Any] | None = None, task: str | None = None,
-    device: str | torch.device = "cpu", **predict_kw: Any,
+    device: str | torch.device = "cpu", video_dir: str | Path | None = None, **predict_kw: Any,
 ) -> dict[str, Any]:
-    """Success rate of the policy in ``checkpoint`` over ``episodes`` episodes."""
+    """Success rate of the policy in ``checkpoint`` over ``episodes`` episodes (``video_dir``:
+    GIFs of the first successful and the first failed episode, see the module docstring)."""
     meta = read_checkpoint_meta(checkpoint, kind=POLICY_KIND)["meta"]
     policy = load_policy(str(checkpoint), use_ema=use_ema, device=device)
     task = task or meta.get("task")
@@ -128,10 +143,18 @@ def evaluate(
     extra = {k: EXTRA_CAMERAS[k] for k in policy.obs_keys if k in EXTRA_CAMERAS}
     rig = CameraRig(env, extra, policy.shapes.image_size) if extra else None
     gen = torch.Generator(device=policy.device).manual_seed(seed)
-    results = []
+    results: list[dict[str, Any]] = []
+    videos: dict[str, str] = {}
     try:
         for i in tqdm(range(episodes), desc=f"eval {task}", unit="ep", disable=not sys.stderr.isatty()):
-            results.append(rollout(env, policy, seed + i, steps_cap, rig, gen, **predict_kw))
+            frames: list[np.ndarray] | None = [] if video_dir is not None and len(videos) < 2 else None
+            r = rollout(env, policy, seed + i, steps_cap, rig, gen, frames, **predict_kw)
+            results.append(r)
+            name = "success" if r["success"] else "failure"
+            if frames and name not in videos:
+                big = [np.repeat(np.repeat(f, 4, axis=0), 4, axis=1) for f in frames]
+                videos[name] = str(write_video(Path(video_dir) / f"{name}.gif", big))  # type: ignore[arg-type]
+                videos[f"{name}_seed"] = str(seed + i)
     finally:
         if rig is not None:
             rig.close()
@@ -147,6 +170,7 @@ def evaluate(
         "inference_ms_per_chunk": float(np.mean([r["inference_ms"] for r in results])),
         "inference": predict_kw.get("inference", policy.config.inference),
         "num_inference_steps": predict_kw.get("num_inference_steps", policy.config.num_inference_steps),
+        **({"videos": videos} if video_dir is not None else {}),
     }
 
 
@@ -170,7 +194,7 @@ def run_eval(cfg: EvalILConfig) -> dict[str, Any]:
     if cfg.num_inference_steps:
         kw["num_inference_steps"] = cfg.num_inference_steps
     report = evaluate(ckpt, cfg.episodes, cfg.seed, cfg.ema, parse_kv(cfg.env_options, "env_options"),
-                      cfg.task, pick_device(cfg.device), **kw)
+                      cfg.task, pick_device(cfg.device), cfg.video_dir, **kw)
     out = (run if (run / "checkpoints").is_dir() else ckpt.parent) / "eval_il.json"
     atomic_write_text(out, json.dumps(report, indent=2))
     return report

@@ -37,6 +37,7 @@ from vitas.methods.base import Method
 from vitas.rl.agent import build_agent, make_obs_normalizer, obs_to_torch
 from vitas.rl.config import TrainConfig
 from vitas.rl.ppo import ActorCritic, ObsNormalizer, clip_action
+from vitas.runs import write_video  # re-exported: vitas.rl.evaluate.write_video
 from vitas.spec import ObsSpec
 from vitas.stats import wilson_interval
 
@@ -151,22 +152,6 @@ def evaluate_policy(
     if video is not None and frames:
         result["video"] = str(write_video(video, frames))
     return result
-
-
-def write_video(path: str | Path, frames: list[np.ndarray], fps: int = 20) -> Path:
-    """Write uint8 [H, W, 3] frames to a GIF (always) or MP4 (needs imageio-ffmpeg)."""
-    import imageio.v2 as imageio
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if path.suffix.lower() == ".gif":
-        imageio.mimsave(path, frames, duration=1000 / fps, loop=0)
-    else:
-        try:
-            imageio.mimsave(path, frames, fps=fps)
-        except Exception as e:
-            raise ValueError(f"cannot write video {str(path)!r} ({e}); use a .gif file name") from e
-    return path
 
 
 def evaluate_checkpoint(
