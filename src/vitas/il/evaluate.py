@@ -147,7 +147,8 @@ def evaluate(
     videos: dict[str, str] = {}
     try:
         for i in tqdm(range(episodes), desc=f"eval {task}", unit="ep", disable=not sys.stderr.isatty()):
-            frames: list[np.ndarray] | None = [] if video_dir is not None and len(videos) < 2 else None
+            want = video_dir is not None and not {"success", "failure"} <= set(videos)
+            frames: list[np.ndarray] | None = [] if want else None
             r = rollout(env, policy, seed + i, steps_cap, rig, gen, frames, **predict_kw)
             results.append(r)
             name = "success" if r["success"] else "failure"
@@ -208,7 +209,8 @@ def main(argv: list[str] | None = None) -> int:
         report = run_eval(cfg)
         print(json.dumps(report))
         lo, hi = report["ci95"]
-        print(f"{PROG}: {report['task']} dp-{report['method']}: success "
+        name = report["method"] if report["method"].startswith("dp-") else f"dp-{report['method']}"
+        print(f"{PROG}: {report['task']} {name}: success "
               f"{report['success_rate']:.0%} ({report['successes']}/{report['episodes']}), "
               f"95% CI [{lo:.2f}, {hi:.2f}]")
         return 0
