@@ -1,6 +1,7 @@
 """Diffusion Policy benchmarks: training updates/s per observation encoder (a registered method), inference latency per chunk.
 
-  python benchmarks/bench_il.py                     # default networks, CPU, 1 thread (figures: docs/benchmarks.md)
+  python benchmarks/bench_il.py                     # train-il's defaults (cpu preset), CPU, 1 thread (figures: docs/benchmarks.md)
+  python benchmarks/bench_il.py --preset paper      # the methods' paper-size networks
   python benchmarks/bench_il.py --threads 1 --batch 64 --train-iters 5 --repeats 10
 
 Inputs are synthetic tensors with the task shapes (64x64 cameras, 2 tactile pads of 3x32x32,
@@ -25,6 +26,7 @@ import torch
 from _machine import add_machine_args, machine_line
 
 from vitas.il.policy import CAMERAS, DiffusionPolicy, DiffusionPolicyConfig, PolicyShapes
+from vitas.methods.registry import preset_options
 
 SHAPES = PolicyShapes(
     action_dim=7,
@@ -64,7 +66,8 @@ def timed(fn, repeats: int) -> tuple[float, float]:
 
 def bench(method: str, args: argparse.Namespace) -> dict:
     torch.manual_seed(0)
-    p = DiffusionPolicy(DiffusionPolicyConfig(method=method), SHAPES).to(args.device)
+    opts = preset_options(args.preset, method)  # as `vitas train-il --preset P` builds it
+    p = DiffusionPolicy(DiffusionPolicyConfig(method=method, method_options=opts), SHAPES).to(args.device)
     n_params = sum(q.numel() for q in p.parameters())
     opt = torch.optim.AdamW(p.parameters(), lr=1e-4)
     tb = batch(args.batch, device=args.device)
@@ -115,6 +118,10 @@ def main() -> None:
         default="vitas,dp-cnn,dp-transformer",
         help="observation encoders: comma-separated registered method names",
     )
+    ap.add_argument(
+        "--preset", default="cpu", choices=("cpu", "paper"),
+        help="the methods' preset options, as `vitas train-il --preset` (default cpu, as train-il)",
+    )
     ap.add_argument("--out", default="", help="also write the markdown table to this file")
     add_machine_args(ap)
     args = ap.parse_args()
@@ -130,7 +137,7 @@ def main() -> None:
     head = (
         f"{machine['line']}\n\n"
         f"Device: {args.device} ({dev}), torch {torch.__version__}, {torch.get_num_threads()} threads; "
-        f"default network (U-Net down_dims {DiffusionPolicyConfig().down_dims}); median (minimum) over "
+        f"methods' {args.preset} preset, U-Net down_dims {DiffusionPolicyConfig().down_dims}; median (minimum) over "
         f"{args.repeats} calls, batch 1.\n\n"
     )
     lines = [
