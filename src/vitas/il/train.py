@@ -363,9 +363,10 @@ class ILTrainer:
                 final = self.save(run)
         finally:
             bar.close()
-        plot_curve(run.metrics.path, run.folder.curve_path,
-                   panels=(("losses/loss_diffusion", "diffusion loss"), ("losses/total", "total loss"),
-                           *((("val/loss_diffusion", "held-out diffusion loss"),) if self.val_batches else ())),
+        panels = [("losses/loss_diffusion", "diffusion loss"), ("losses/total", "total loss")]
+        if self.val_batches:
+            panels.append(("val/loss_diffusion", "held-out diffusion loss"))
+        plot_curve(run.metrics.path, run.folder.curve_path, panels=panels,
                    title=f"DP ({cfg.method}) on {self.task}", xlabel="updates")
         return {"run": str(run.path), "checkpoint": str(final), "updates": self.update, **last}
 

@@ -37,7 +37,7 @@ from vitas.methods.base import Method
 from vitas.rl.agent import build_agent, make_obs_normalizer, obs_to_torch
 from vitas.rl.config import TrainConfig
 from vitas.rl.ppo import ActorCritic, ObsNormalizer, clip_action
-from vitas.runs import write_video  # re-exported: vitas.rl.evaluate.write_video
+from vitas.runs import write_video
 from vitas.spec import ObsSpec
 from vitas.stats import wilson_interval
 
