@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from vitas.il.unet import ConditionalUnet1D, SinusoidalStepEmbedding
+from vitas.il.unet import ConditionalUnet1D, GemmConv1d, SinusoidalStepEmbedding
 
 
 @pytest.mark.parametrize("horizon", [4, 8, 16, 32])
@@ -53,3 +53,59 @@ def test_step_embedding_known_values():
                          [torch.sin(torch.tensor(1.0)), torch.sin(torch.tensor(1e-4)),
                           torch.cos(torch.tensor(1.0)), torch.cos(torch.tensor(1e-4))]])
     assert torch.allclose(emb, want, atol=1e-6)
+
+
+@pytest.mark.parametrize("k,stride,pad", [(1, 1, 0), (3, 2, 1), (5, 1, 2), (4, 2, 1), (5, 1, 0)])
+@pytest.mark.parametrize("batch,length", [(1, 4), (1, 16), (3, 9)])
+def test_gemm_conv1d_equals_conv1d_forward_and_backward(k, stride, pad, batch, length):
+    """GemmConv1d (unfold + one matmul) = F.conv1d on the same weights, values and gradients
+    (float32, tolerance 1e-5 absolute on outputs of magnitude ~1)."""
+    torch.manual_seed(k * 100 + length)
+    m = GemmConv1d(6, 5, k, stride=stride, padding=pad)
+    x = torch.randn(batch, 6, length, requires_grad=True)
+    x_ref = x.detach().clone().requires_grad_(True)
+    if length + 2 * pad < k:  # too short for the kernel: both refuse
+        with pytest.raises(RuntimeError):
+            torch.nn.functional.conv1d(x_ref, m.weight, m.bias, stride=stride, padding=pad)
+        with pytest.raises(RuntimeError):
+            m(x)
+        return
+    y = m(x)
+    y_ref = torch.nn.functional.conv1d(x_ref, m.weight, m.bias, stride=stride, padding=pad)
+    assert y.shape == y_ref.shape == (batch, 5, (length + 2 * pad - k) // stride + 1)
+    torch.testing.assert_close(y, y_ref, atol=1e-5, rtol=0)
+    g = torch.randn_like(y)
+    gw, gb, gx = torch.autograd.grad((y * g).sum(), (m.weight, m.bias, x))
+    gw_ref, gb_ref, gx_ref = torch.autograd.grad((y_ref * g).sum(), (m.weight, m.bias, x_ref))
+    for a, b in ((gw, gw_ref), (gb, gb_ref), (gx, gx_ref)):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=0)
+
+
+def test_gemm_conv1d_is_a_conv1d_for_checkpoints_and_rejects_what_it_does_not_compute():
+    ref = torch.nn.Conv1d(4, 8, 5, padding=2)
+    m = GemmConv1d(4, 8, 5, padding=2)
+    m.load_state_dict(ref.state_dict())  # same keys and shapes: old checkpoints load
+    x = torch.randn(2, 4, 7)
+    torch.testing.assert_close(m(x), ref(x), atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="groups=1"):
+        GemmConv1d(4, 8, 3, groups=2)
+    with pytest.raises(ValueError, match="groups=1"):
+        GemmConv1d(4, 8, 3, padding="same")
+    with pytest.raises(ValueError, match=r"\[B, 4, L\]"):
+        m(torch.randn(2, 3, 7))
+
+
+def test_unet_with_gemm_convs_equals_the_native_conv_path(monkeypatch):
+    """The whole U-Net: the GEMM convolutions give the native Conv1d path's noise prediction on
+    the same weights (batch 1, the server's case, and batch 8), within 1e-5."""
+    torch.manual_seed(0)
+    net = ConditionalUnet1D(action_dim=7, global_cond_dim=12, down_dims=(16, 32, 64)).eval()
+    assert any(isinstance(m, GemmConv1d) for m in net.modules())
+    for b in (1, 8):
+        x, k, c = torch.randn(b, 16, 7), torch.randint(0, 100, (b,)), torch.randn(b, 12)
+        with torch.no_grad():
+            ours = net(x, k, c)
+            with monkeypatch.context() as mp:
+                mp.setattr(GemmConv1d, "forward", torch.nn.Conv1d.forward)
+                native = net(x, k, c)
+        torch.testing.assert_close(ours, native, atol=1e-5, rtol=0)

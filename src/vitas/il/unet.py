@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 
@@ -39,12 +40,42 @@ class SinusoidalStepEmbedding(nn.Module):
         return torch.cat([arg.sin(), arg.cos()], dim=-1)
 
 
+class GemmConv1d(nn.Conv1d):
+    """``nn.Conv1d`` (zero padding, no groups or dilation) computed as unfold + ONE matmul.
+
+    Same parameters and state-dict keys as ``nn.Conv1d``, so checkpoints load either way; the
+    output equals ``F.conv1d`` up to float32 summation order (tests/il/test_unet.py: < 1e-5).
+    Why: on CPU, PyTorch sends a batch-1 Conv1d with a short sequence (the policy server's and
+    the evaluator's case: [1, C, 4..16]) to its slow im2col path ("slow_conv2d", ~60% of a
+    batch-1 U-Net step), and the oneDNN path it takes at larger batches is no faster than one
+    GEMM on these small shapes (docs/benchmarks.md, "Diffusion Policy": the U-Net figures).
+    x [B, Cin, L] -> [B, Cout, Lout], Lout = (L + 2 * padding - kernel) // stride + 1.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        if self.groups != 1 or self.dilation != (1,) or self.padding_mode != "zeros" or isinstance(self.padding, str):
+            raise ValueError("GemmConv1d supports groups=1, dilation=1 and integer zero padding only")
+
+    def forward(self, x: Tensor) -> Tensor:
+        (k,), (s,), (p,) = self.kernel_size, self.stride, self.padding
+        if x.dim() != 3 or x.shape[1] != self.in_channels:
+            raise ValueError(f"expected input [B, {self.in_channels}, L], got {tuple(x.shape)}")
+        if p:
+            x = F.pad(x, (p, p))
+        cols = x.unfold(2, k, s)  # [B, Cin, Lout, k]
+        b, c, n, _ = cols.shape
+        cols = cols.permute(0, 2, 1, 3).reshape(b, n, c * k)  # (cin, tap) order = weight's
+        y = F.linear(cols, self.weight.reshape(self.out_channels, c * k), self.bias)  # [B, Lout, Cout]
+        return y.transpose(1, 2)
+
+
 class Conv1dBlock(nn.Sequential):
     """Conv1d(k, same padding) -> GroupNorm(groups) -> Mish. [B, Cin, T] -> [B, Cout, T]."""
 
     def __init__(self, c_in: int, c_out: int, kernel_size: int, groups: int) -> None:
         super().__init__(
-            nn.Conv1d(c_in, c_out, kernel_size, padding=kernel_size // 2),
+            GemmConv1d(c_in, c_out, kernel_size, padding=kernel_size // 2),
             nn.GroupNorm(groups, c_out),
             nn.Mish(),
         )
@@ -58,7 +89,7 @@ class FiLMResBlock(nn.Module):
         self.block1 = Conv1dBlock(c_in, c_out, kernel_size, groups)
         self.block2 = Conv1dBlock(c_out, c_out, kernel_size, groups)
         self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out))  # -> (scale, bias)
-        self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+        self.skip = GemmConv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: Tensor, cond: Tensor) -> Tensor:
         h = self.block1(x)
@@ -120,7 +151,7 @@ class ConditionalUnet1D(nn.Module):
             last = i == n - 1
             self.down.append(nn.ModuleList([
                 res(a, b), res(b, b),
-                nn.Conv1d(b, b, 3, stride=2, padding=1) if not last else nn.Identity(),
+                GemmConv1d(b, b, 3, stride=2, padding=1) if not last else nn.Identity(),
             ]))
         mid = self.down_dims[-1]
         self.mid = nn.ModuleList([res(mid, mid), res(mid, mid)])
@@ -130,7 +161,7 @@ class ConditionalUnet1D(nn.Module):
                 res(2 * b, a), res(a, a), nn.ConvTranspose1d(a, a, 4, stride=2, padding=1),
             ]))
         d0 = self.down_dims[0]
-        self.final = nn.Sequential(Conv1dBlock(d0, d0, kernel_size, n_groups), nn.Conv1d(d0, action_dim, 1))
+        self.final = nn.Sequential(Conv1dBlock(d0, d0, kernel_size, n_groups), GemmConv1d(d0, action_dim, 1))
 
     @property
     def horizon_multiple(self) -> int:
