@@ -187,6 +187,31 @@ def test_the_loss_is_the_diffusion_loss_plus_the_methods_losses():
     assert info["losses/loss_diffusion"] == pytest.approx(float(diff.detach()))
 
 
+@pytest.mark.parametrize("sampler", ["ddim", "ddpm"])
+@pytest.mark.parametrize("b", [1, 3])
+def test_sampled_actions_equal_the_reference_sampler_on_the_same_weights(monkeypatch, sampler, b):
+    """The sampler's speed paths (GEMM convolutions, every step's FiLM computed up front) give
+    the actions of the plain loop (native Conv1d, the U-Net conditioned step by step) for the
+    same weights, observation and generator: within 1e-4 (actions in [-1, 1] before
+    unnormalising; float32 summation order is the only difference)."""
+    from vitas.il.unet import GemmConv1d
+
+    p = tiny("vitas").eval()
+    obs = random_batch(b)["obs"]
+    fast = p.sample_trajectory(obs, generator=torch.Generator().manual_seed(3), inference=sampler)
+    with torch.no_grad(), monkeypatch.context() as mp:
+        mp.setattr(GemmConv1d, "forward", torch.nn.Conv1d.forward)
+        g = torch.Generator().manual_seed(3)
+        cond = p.method.encode(p._prepare_obs(obs))
+        sched = p.ddim_scheduler if sampler == "ddim" else p.noise_scheduler
+        sched.set_timesteps(p.config.num_inference_steps if sampler == "ddim" else 100)
+        x = torch.randn((b, p.config.horizon, 3), generator=g)
+        for t in sched.timesteps:
+            x = sched.step(p.unet(x, t, cond), t, x, generator=g).prev_sample
+        ref = p.normalizer.unnormalize("action", x)
+    torch.testing.assert_close(fast, ref, atol=1e-4, rtol=0)
+
+
 def test_policy_reads_the_keys_its_method_reads():
     assert tiny("vitas").obs_keys == ("rgb", "tactile", "proprio")  # the extra cameras unused
     assert tiny("m3l").obs_keys == ("rgb", "tactile", "proprio")

@@ -109,3 +109,24 @@ def test_unet_with_gemm_convs_equals_the_native_conv_path(monkeypatch):
                 mp.setattr(GemmConv1d, "forward", torch.nn.Conv1d.forward)
                 native = net(x, k, c)
         torch.testing.assert_close(ours, native, atol=1e-5, rtol=0)
+
+
+def test_precomputed_films_equal_the_step_by_step_conditioning():
+    """precompute_films over a whole schedule gives each step's forward the same noise
+    prediction as conditioning that step alone (batch 1 and 3), within 1e-5; bad films refused."""
+    torch.manual_seed(0)
+    net = ConditionalUnet1D(action_dim=4, global_cond_dim=6, down_dims=(16, 32, 64)).eval()
+    steps = torch.tensor([90, 60, 30, 0])
+    for b in (1, 3):
+        x, c = torch.randn(b, 8, 4), torch.randn(b, 6)
+        with torch.no_grad():
+            films = net.precompute_films(steps, c)
+            assert len(films) == len(steps) and len(films[0]) == len(net.res_blocks())
+            for t, film in zip(steps, films):
+                torch.testing.assert_close(net(x, t, films=film), net(x, t, c), atol=1e-5, rtol=0)
+            # and the steps differ from each other (the films carry the step)
+            assert not torch.allclose(net(x, 0, films=films[0]), net(x, 0, films=films[-1]))
+    with pytest.raises(ValueError, match="films must hold"):
+        net(torch.randn(1, 8, 4), 0, films=films[0][:-1])
+    with pytest.raises(ValueError, match="films must hold"):
+        net(torch.randn(2, 8, 4), 0, films=films[0])  # films of batch 3

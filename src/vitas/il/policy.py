@@ -399,8 +399,9 @@ class DiffusionPolicy(nn.Module):
         x = torch.randn(
             (b, self.config.horizon, self.shapes.action_dim), generator=generator, device=cond.device
         )
-        for t in sched.timesteps:
-            eps = self.unet(x, t, cond)
+        films = self.unet.precompute_films(sched.timesteps, cond)  # all steps' FiLM at once
+        for t, film in zip(sched.timesteps, films):
+            eps = self.unet(x, t, films=film)
             x = sched.step(eps, t, x, generator=generator).prev_sample
         return self.normalizer.unnormalize("action", x)
 

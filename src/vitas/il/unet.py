@@ -91,9 +91,10 @@ class FiLMResBlock(nn.Module):
         self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out))  # -> (scale, bias)
         self.skip = GemmConv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
-    def forward(self, x: Tensor, cond: Tensor) -> Tensor:
+    def forward(self, x: Tensor, cond: Tensor | None, film: tuple[Tensor, Tensor] | None = None) -> Tensor:
+        """``film``: this block's precomputed (scale, bias) [B, Cout, 1] (then ``cond`` is unused)."""
         h = self.block1(x)
-        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)  # [B, Cout, 1] each
+        scale, bias = film if film is not None else self.film(cond).unsqueeze(-1).chunk(2, dim=1)
         h = self.block2(scale * h + bias)
         return h + self.skip(x)
 
@@ -168,8 +169,55 @@ class ConditionalUnet1D(nn.Module):
         """The horizon must be a multiple of this (one halving per level but the last)."""
         return 2 ** (len(self.down_dims) - 1)
 
-    def forward(self, sample: Tensor, timestep: Tensor | int, global_cond: Tensor | None = None) -> Tensor:
-        """sample [B, T, A] noisy actions, timestep [B] or scalar, global_cond [B, G] -> eps [B, T, A]."""
+    def res_blocks(self) -> list[FiLMResBlock]:
+        """The FiLM residual blocks in the order ``forward`` runs them."""
+        blocks = [b for r1, r2, _ in self.down for b in (r1, r2)] + list(self.mid)
+        return blocks + [b for r1, r2, _ in self.up for b in (r1, r2)]
+
+    def condition(self, timestep: Tensor | int, batch: int, global_cond: Tensor | None, device) -> Tensor:
+        """cond [batch, cond_dim] = concat(step embedding of ``timestep``, global_cond)."""
+        if not torch.is_tensor(timestep):
+            timestep = torch.tensor([timestep], device=device)
+        timestep = timestep.to(device).reshape(-1).expand(batch)
+        cond = self.step_encoder(timestep)
+        if self.global_cond_dim:
+            if global_cond is None or tuple(global_cond.shape) != (batch, self.global_cond_dim):
+                got = None if global_cond is None else tuple(global_cond.shape)
+                raise ValueError(f"global_cond must have shape [{batch}, {self.global_cond_dim}], got {got}")
+            cond = torch.cat([cond, global_cond], dim=-1)
+        return cond
+
+    def precompute_films(self, timesteps: Tensor, global_cond: Tensor | None, batch: int = 1) -> list[list[tuple[Tensor, Tensor]]]:
+        """Every block's FiLM (scale, bias) for every step of a sampler's schedule, at once.
+
+        timesteps [S], global_cond [B, G] (or None with G = 0; then B = ``batch``) -> S lists (one
+        per step, ``forward``'s ``films``) of (scale, bias) [B, Cout, 1] per block. One Linear per
+        block over all S x B rows instead of S batch-B ones: at batch 1 the U-Net is bound by
+        reading its weights, and the FiLM layers are ~a quarter of them. Equals computing them
+        step by step up to float32 summation order.
+        """
+        s = int(timesteps.numel())
+        b = global_cond.shape[0] if global_cond is not None else batch
+        dev = timesteps.device
+        rows = timesteps.reshape(-1, 1).expand(s, b).reshape(-1)  # [S*B]: step-major
+        g = None if global_cond is None else global_cond.repeat(s, 1)  # [S*B, G]
+        cond = self.condition(rows, s * b, g, dev)
+        per_step: list[list[tuple[Tensor, Tensor]]] = [[] for _ in range(s)]
+        for blk in self.res_blocks():
+            sb = blk.film(cond).reshape(s, b, -1, 1)  # [S, B, 2*Cout, 1]
+            for i in range(s):
+                per_step[i].append(tuple(sb[i].chunk(2, dim=1)))
+        return per_step
+
+    def forward(
+        self, sample: Tensor, timestep: Tensor | int, global_cond: Tensor | None = None,
+        films: list[tuple[Tensor, Tensor]] | None = None,
+    ) -> Tensor:
+        """sample [B, T, A] noisy actions, timestep [B] or scalar, global_cond [B, G] -> eps [B, T, A].
+
+        ``films``: this step's entry of ``precompute_films`` (then ``timestep`` and
+        ``global_cond`` are not used again).
+        """
         if sample.dim() != 3 or sample.shape[-1] != self.action_dim:
             raise ValueError(
                 f"sample must have shape [B, T, {self.action_dim}], got {tuple(sample.shape)}"
@@ -180,24 +228,23 @@ class ConditionalUnet1D(nn.Module):
                 f"horizon T={t} must be a multiple of {self.horizon_multiple} for "
                 f"down_dims={self.down_dims}"
             )
-        if not torch.is_tensor(timestep):
-            timestep = torch.tensor([timestep], device=sample.device)
-        timestep = timestep.to(sample.device).reshape(-1).expand(b)
-        cond = self.step_encoder(timestep)
-        if self.global_cond_dim:
-            if global_cond is None or tuple(global_cond.shape) != (b, self.global_cond_dim):
-                got = None if global_cond is None else tuple(global_cond.shape)
-                raise ValueError(f"global_cond must have shape [{b}, {self.global_cond_dim}], got {got}")
-            cond = torch.cat([cond, global_cond], dim=-1)
+        n_blocks = 2 * len(self.down) + len(self.mid) + 2 * len(self.up)
+        if films is not None:
+            if len(films) != n_blocks or films[0][0].shape[0] != b:
+                raise ValueError(f"films must hold {n_blocks} (scale, bias) pairs of batch {b}")
+            cond = None
+        else:
+            cond = self.condition(timestep, b, global_cond, sample.device)
+        film = iter(films) if films is not None else iter([None] * n_blocks)
         x = sample.transpose(1, 2)  # [B, A, T]
         skips = []  # the finest level's skip is unused: n levels down, n - 1 up (as in DP)
         for r1, r2, down in self.down:
-            x = r2(r1(x, cond), cond)
+            x = r2(r1(x, cond, next(film)), cond, next(film))
             skips.append(x)
             x = down(x)
         for r in self.mid:
-            x = r(x, cond)
+            x = r(x, cond, next(film))
         for r1, r2, up in self.up:
             x = torch.cat([x, skips.pop()], dim=1)
-            x = up(r2(r1(x, cond), cond))
+            x = up(r2(r1(x, cond, next(film)), cond, next(film)))
         return self.final(x).transpose(1, 2)
