@@ -77,8 +77,23 @@ def config_to_dict(cfg: Any) -> dict[str, Any]:
 
 def config_from_dict(cls: type[T], d: dict[str, Any], what: str = "config") -> T:
     """Inverse of ``config_to_dict``: ``cls(**d)`` with lists turned back into tuples for the
-    fields whose default is a tuple; an unknown field is a ValueError listing the valid ones."""
+    fields whose default is a tuple; an unknown field is a ValueError listing the valid ones.
+
+    A field the class once had is listed in its ``REMOVED_FIELDS`` (name -> (the value that
+    meant today's behaviour, why it went)): a stored config holding that value loads (the field
+    is dropped: same behaviour), any other value is a ValueError saying this version cannot
+    rebuild that run. So run folders written before a removal stay evaluable and resumable.
+    """
     flds = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    d = dict(d)
+    for name, (neutral, why) in getattr(cls, "REMOVED_FIELDS", {}).items():
+        if name in d and name not in flds:
+            v = d.pop(name)
+            if v != neutral:
+                raise ValueError(
+                    f"{what} field {name}={v!r} was removed from vitas ({why}); this version "
+                    f"cannot rebuild that run: only {name}={neutral!r} (the behaviour it kept) loads"
+                )
     unknown = sorted(set(d) - set(flds))
     if unknown:
         raise ValueError(f"unknown {what} field(s) {unknown}; valid: {sorted(flds)}")

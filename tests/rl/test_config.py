@@ -238,3 +238,14 @@ def test_paper_preset_frame_stack_per_method_as_released():
     assert parse_config(["--method=poe", "--preset=paper"]).frame_stack == 9
     assert parse_config(["--preset", "paper", "--method", "vtt", "--frame-stack", "4"]).frame_stack == 4
     assert preset_config("paper", method="vtt", frame_stack=2).frame_stack == 2  # flags win
+
+
+def test_a_removed_field_loads_when_it_meant_todays_behaviour_and_is_refused_otherwise():
+    """Run folders written before ``encoder_epochs`` was taken out: 0 (every epoch runs the
+    method, today's PPO) loads as the same config; 2 (heads-only epochs) cannot be rebuilt."""
+    d = TrainConfig().to_dict()
+    assert TrainConfig.from_dict({**d, "encoder_epochs": 0}) == TrainConfig()
+    with pytest.raises(ValueError, match=r"encoder_epochs=2 was removed .* cannot rebuild"):
+        TrainConfig.from_dict({**d, "encoder_epochs": 2})
+    with pytest.raises(ValueError, match=r"unknown config field\(s\) \['no_such_field'\]"):
+        TrainConfig.from_dict({**d, "no_such_field": 1})

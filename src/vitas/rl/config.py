@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from vitas.config import check_choice, config_from_dict, config_to_dict, parse_cli, parse_kv
 from vitas.methods.registry import preset_options, preset_train_options
@@ -31,6 +31,11 @@ class TrainConfig:
 
     The field defaults are the ``cpu`` preset (``TrainConfig() == preset_config("cpu")``).
     """
+
+    REMOVED_FIELDS: ClassVar[dict[str, tuple[Any, str]]] = {
+        "encoder_epochs": (0, "the heads-only PPO epochs, taken out on 2026-12-20 after they stayed "
+                              "on the plateau; 0 meant every epoch runs the method"),
+    }
 
     # --- what to train ---------------------------------------------------------------------
     task: str = "insertion-easy"
