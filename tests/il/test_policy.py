@@ -190,7 +190,8 @@ def test_the_loss_is_the_diffusion_loss_plus_the_methods_losses():
 @pytest.mark.parametrize("sampler", ["ddim", "ddpm"])
 @pytest.mark.parametrize("b", [1, 3])
 def test_sampled_actions_equal_the_reference_sampler_on_the_same_weights(monkeypatch, sampler, b):
-    """The sampler's speed paths (GEMM convolutions, every step's FiLM computed up front) give
+    """The sampler's speed paths (GEMM convolutions, every step's FiLM computed up front, the
+    traced U-Net step) give
     the actions of the plain loop (native Conv1d, the U-Net conditioned step by step) for the
     same weights, observation and generator: within 1e-4 (actions in [-1, 1] before
     unnormalising; float32 summation order is the only difference)."""
@@ -199,6 +200,9 @@ def test_sampled_actions_equal_the_reference_sampler_on_the_same_weights(monkeyp
     p = tiny("vitas").eval()
     obs = random_batch(b)["obs"]
     fast = p.sample_trajectory(obs, generator=torch.Generator().manual_seed(3), inference=sampler)
+    p.trace_sampler = False  # the eager step with the same speed-ups gives the same
+    eager = p.sample_trajectory(obs, generator=torch.Generator().manual_seed(3), inference=sampler)
+    torch.testing.assert_close(fast, eager, atol=1e-5, rtol=0)
     with torch.no_grad(), monkeypatch.context() as mp:
         mp.setattr(GemmConv1d, "forward", torch.nn.Conv1d.forward)
         g = torch.Generator().manual_seed(3)

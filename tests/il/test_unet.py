@@ -130,3 +130,32 @@ def test_precomputed_films_equal_the_step_by_step_conditioning():
         net(torch.randn(1, 8, 4), 0, films=films[0][:-1])
     with pytest.raises(ValueError, match="films must hold"):
         net(torch.randn(2, 8, 4), 0, films=films[0])  # films of batch 3
+
+
+def test_traced_step_equals_forward_follows_the_weights_and_falls_back(monkeypatch):
+    """The sampler's TorchScript step: the same noise prediction as forward; it shares the
+    parameter tensors (an in-place change is seen), new parameter tensors trace again, and a
+    failing trace warns and returns None (eager sampling)."""
+    torch.manual_seed(0)
+    net = ConditionalUnet1D(action_dim=3, global_cond_dim=5, down_dims=(16, 32)).eval()
+    x, c = torch.randn(1, 8, 3), torch.randn(1, 5)
+    with torch.no_grad():
+        film = net.precompute_films(torch.tensor([7]), c)[0]
+        flat = [v for pair in film for v in pair]
+        step = net.traced_step(x, film)
+        assert isinstance(step, torch.jit.ScriptModule)
+        assert net.traced_step(x, film) is step  # cached
+        torch.testing.assert_close(step(x, *flat), net(x, 7, c), atol=1e-6, rtol=0)
+        net.final[1].bias.add_(0.5)  # in place: the trace sees it
+        torch.testing.assert_close(step(x, *flat), net(x, 7, c), atol=1e-6, rtol=0)
+        net.final[1].bias = torch.nn.Parameter(net.final[1].bias + 1.0)  # new tensor: new trace
+        step2 = net.traced_step(x, film)
+        assert step2 is not step
+        torch.testing.assert_close(step2(x, *flat), net(x, 7, c), atol=1e-6, rtol=0)
+
+        def broken(*a, **k):
+            raise RuntimeError("no TorchScript")
+
+        monkeypatch.setattr(torch.jit, "trace", broken)
+        with pytest.warns(RuntimeWarning, match="sampling eagerly"):
+            assert net.traced_step(torch.randn(2, 8, 3), net.precompute_films(torch.tensor([7]), c.repeat(2, 1))[0]) is None

@@ -16,6 +16,8 @@ The horizon T must be divisible by 2 ** (len(down_dims) - 1).
 from __future__ import annotations
 
 import math
+import warnings
+import weakref
 
 import torch
 import torch.nn.functional as F
@@ -97,6 +99,23 @@ class FiLMResBlock(nn.Module):
         scale, bias = film if film is not None else self.film(cond).unsqueeze(-1).chunk(2, dim=1)
         h = self.block2(scale * h + bias)
         return h + self.skip(x)
+
+
+class _FilmStep(nn.Module):
+    """``unet(x, films=...)`` with the films flat, (scale_0, bias_0, scale_1, ...): what
+    ``torch.jit.trace`` takes as inputs (tensors, not nested lists)."""
+
+    def __init__(self, unet: ConditionalUnet1D) -> None:
+        super().__init__()
+        self.unet = unet
+
+    def forward(self, x: Tensor, *flat: Tensor) -> Tensor:
+        return self.unet(x, 0, films=list(zip(flat[0::2], flat[1::2])))
+
+
+# traces per U-Net, outside the module (not in its state_dict, not deep-copied with it); a trace
+# shares the module's parameter tensors but holds no reference to the module itself
+_TRACES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 class ConditionalUnet1D(nn.Module):
@@ -208,6 +227,31 @@ class ConditionalUnet1D(nn.Module):
             for i in range(s):
                 per_step[i].append(tuple(sb[i].chunk(2, dim=1)))
         return per_step
+
+    def traced_step(self, x: Tensor, film: list[tuple[Tensor, Tensor]]):
+        """A TorchScript trace of ``forward(x, films=film)`` for x's shape, or None (eager).
+
+        For sampling without gradients: the trace runs the same operators on the same parameter
+        tensors (so in-place weight updates and ``load_state_dict`` are seen) without Python's
+        per-module overhead, which is most of a batch-1 call on a CPU (~1.6-2x faster per call,
+        docs/benchmarks.md). Cached per (shape, device, dtype, parameter storage): new parameter
+        tensors or another batch size trace again. Call it as ``step(x, *flat_film)``.
+        """
+        key = (tuple(x.shape), x.device, x.dtype, tuple(p.data_ptr() for p in self.parameters()))
+        cache = _TRACES.setdefault(self, {})
+        if key not in cache:
+            if len(cache) >= 8:
+                cache.clear()
+            flat = [t for pair in film for t in pair]
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # TracerWarnings of the shape checks
+                    cache[key] = torch.jit.trace(_FilmStep(self), (x, *flat), check_trace=False)
+            except Exception as err:  # noqa: BLE001 - no TorchScript here: eager works the same
+                warnings.warn(f"U-Net trace failed ({type(err).__name__}: {err}); sampling eagerly",
+                              RuntimeWarning, stacklevel=2)
+                cache[key] = None
+        return cache[key]
 
     def forward(
         self, sample: Tensor, timestep: Tensor | int, global_cond: Tensor | None = None,
