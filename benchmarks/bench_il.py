@@ -25,7 +25,15 @@ from pathlib import Path
 import torch
 from _machine import add_machine_args, machine_line
 
-from vitas.il.policy import CAMERAS, DiffusionPolicy, DiffusionPolicyConfig, PolicyShapes
+from vitas.il.policy import (
+    CAMERAS,
+    DiffusionPolicy,
+    DiffusionPolicyConfig,
+    PolicyShapes,
+    make_ema,
+    make_optimizer,
+    update_step,
+)
 from vitas.methods.registry import preset_options
 
 SHAPES = PolicyShapes(
@@ -69,14 +77,13 @@ def bench(method: str, args: argparse.Namespace) -> dict:
     opts = preset_options(args.preset, method)  # as `vitas train-il --preset P` builds it
     p = DiffusionPolicy(DiffusionPolicyConfig(method=method, method_options=opts), SHAPES).to(args.device)
     n_params = sum(q.numel() for q in p.parameters())
-    opt = torch.optim.AdamW(p.parameters(), lr=1e-4)
+    # the trainer's own update (vitas.il.train): fused AdamW, gradient clip, EMA step
+    opt = make_optimizer(p, lr=1e-4, weight_decay=1e-6)
+    ema = make_ema(p)
     tb = batch(args.batch, device=args.device)
 
     def train_step():
-        loss, _ = p.compute_loss(tb, update_index=1)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+        update_step(p, opt, tb, 1, grad_clip=1.0, ema=ema)
 
     p.train()
     t_train = timed(train_step, args.train_iters)[0] if args.train_iters else float("nan")

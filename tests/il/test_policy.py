@@ -411,3 +411,61 @@ def test_overfit_longer_reaches_tight_tolerance(torch_threads):
     first, last, before, after = _overfit(1500, cosine=True)
     assert last < 0.1 * first, (first, last)
     assert after < 0.15, (before, after)
+
+
+def test_the_trainers_fused_update_equals_a_plain_adamw_update_with_a_loop_ema():
+    """update_step with the fused AdamW and the multi-tensor EMA (make_optimizer, make_ema) gives
+    the parameters and EMA weights of torch's per-tensor AdamW + clip + a per-tensor EMA loop,
+    on the same weights and batch, within 1e-6 after 3 updates. Exception: a parameter whose
+    gradient is zero in exact arithmetic (a Linear bias feeding BatchNorm) gets float noise of
+    ~1e-6, which Adam scales to lr-sized steps in either implementation; parameters whose
+    gradients stay below 1e-5 only have to stay within 3 x lr of each other."""
+    from diffusers.training_utils import EMAModel
+
+    from vitas.il.policy import make_ema, make_optimizer, update_step
+
+    a, b = tiny("vitas"), tiny("vitas")
+    b.load_state_dict(a.state_dict())
+    opt_a = make_optimizer(a, 1e-3, 1e-6)
+    assert opt_a.defaults["fused"] is True
+    opt_b = torch.optim.AdamW(b.parameters(), lr=1e-3, betas=(0.95, 0.999), weight_decay=1e-6, foreach=False)
+    ema_a = make_ema(a)
+    ema_b = EMAModel(b.parameters(), decay=0.9999, min_decay=0.0, update_after_step=0,
+                     use_ema_warmup=True, inv_gamma=1.0, power=0.75, foreach=False)
+    gmax = {n: 0.0 for n, _ in b.named_parameters()}
+    for i in range(3):
+        batch = random_batch(seed=i)
+        torch.manual_seed(10 + i)
+        _, info = update_step(a, opt_a, batch, i + 1, grad_clip=1.0, ema=ema_a)
+        torch.manual_seed(10 + i)
+        loss, _ = b.compute_loss(batch, update_index=i + 1)
+        opt_b.zero_grad()
+        loss.backward()
+        gn = torch.nn.utils.clip_grad_norm_(b.parameters(), 1.0, foreach=False)
+        for n, q in b.named_parameters():
+            if q.grad is not None:
+                gmax[n] = max(gmax[n], float(q.grad.abs().max()))
+        opt_b.step()
+        ema_b.step(b.parameters())
+        assert info["charts/grad_norm"] == pytest.approx(float(gn), rel=1e-5)
+    noise = {n for n, g in gmax.items() if g < 1e-5}  # float-noise gradients (or none at all)
+    assert "method.proj_t.0.bias" in noise and len(noise) < len(gmax) // 2
+    for ((name, pa), pb), sa, sb in zip(zip(a.named_parameters(), b.parameters()), ema_a.shadow_params,
+                                        ema_b.shadow_params):
+        tol = 3e-3 if name in noise else 1e-6
+        torch.testing.assert_close(pa, pb, atol=tol, rtol=0)
+        torch.testing.assert_close(sa, sb, atol=tol, rtol=0)
+    assert not torch.equal(next(iter(a.parameters())), next(iter(tiny("vitas").parameters())))  # it trained
+
+
+def test_update_step_refuses_a_non_finite_loss_before_changing_anything(monkeypatch):
+    from vitas.config import NonFiniteLoss
+    from vitas.il.policy import make_optimizer, update_step
+
+    p = tiny("vitas")
+    before = {k: v.clone() for k, v in p.state_dict().items()}
+    monkeypatch.setattr(p, "compute_loss", lambda batch, update_index: (torch.tensor(float("nan")), {}))
+    with pytest.raises(NonFiniteLoss, match="non-finite loss at update 4"):
+        update_step(p, make_optimizer(p, 1e-3, 0.0), random_batch(), 5, grad_clip=1.0)
+    for k, v in p.state_dict().items():
+        assert torch.equal(v, before[k]), k

@@ -37,6 +37,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from vitas.checkpoint import load_checkpoint, load_module_state, unprefixed
+from vitas.config import NonFiniteLoss
 from vitas.il.unet import ConditionalUnet1D
 from vitas.methods.base import BatchInfo, Method
 from vitas.methods.registry import build_method, method_info
@@ -448,7 +449,36 @@ def make_ema(policy: nn.Module, power: float = 0.75, max_decay: float = 0.9999):
     return EMAModel(
         policy.parameters(), decay=max_decay, min_decay=0.0, update_after_step=0,
         use_ema_warmup=True, inv_gamma=1.0, power=power,
+        foreach=True,  # one multi-tensor lerp instead of a loop over ~200 parameters
     )
+
+
+def make_optimizer(policy: nn.Module, lr: float, weight_decay: float) -> torch.optim.AdamW:
+    """DP's AdamW (betas 0.95, 0.999); fused (one kernel over all parameters) on CPU and CUDA,
+    ~3x cheaper than torch's per-tensor loop on a CPU (docs/benchmarks.md)."""
+    fused = next(policy.parameters()).device.type in ("cpu", "cuda")
+    return torch.optim.AdamW(policy.parameters(), lr=lr, betas=(0.95, 0.999),
+                             weight_decay=weight_decay, fused=fused or None)
+
+
+def update_step(policy: DiffusionPolicy, opt: torch.optim.Optimizer, batch: dict, update_index: int,
+                grad_clip: float, ema: Any = None, sched: Any = None) -> tuple[Tensor, dict[str, float]]:
+    """One training update: loss (Eq. 8 with L_policy = loss_diffusion), backward, gradient-norm
+    clip, optimizer step, then the LR schedule and the EMA if given. Returns (loss, logged terms
+    + ``charts/grad_norm``). A non-finite loss raises NonFiniteLoss before anything is changed."""
+    loss, info = policy.compute_loss(batch, update_index=update_index)
+    if not torch.isfinite(loss):
+        raise NonFiniteLoss(f"non-finite loss at update {update_index - 1}: {info}")
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    gn = torch.nn.utils.clip_grad_norm_(policy.parameters(), grad_clip, foreach=True)
+    opt.step()
+    if sched is not None:
+        sched.step()
+    if ema is not None:
+        ema.step(policy.parameters())
+    info["charts/grad_norm"] = float(gn)
+    return loss, info
 
 
 def ema_tensors(policy: nn.Module, ema: Any) -> dict[str, Tensor]:

@@ -46,7 +46,6 @@ from vitas.checkpoint import (
     unprefixed,
 )
 from vitas.config import (
-    NonFiniteLoss,
     check,
     check_float,
     check_int,
@@ -66,6 +65,8 @@ from vitas.il.policy import (
     ema_tensors,
     load_ema_tensors,
     make_ema,
+    make_optimizer,
+    update_step,
 )
 from vitas.methods.registry import method_info, preset_options
 from vitas.runs import RunFolder, TrainingRun, default_run_dir, plot_curve
@@ -249,9 +250,7 @@ class ILTrainer:
         self.batches_per_epoch = max(1, n // self.batch_size)
         total = cfg.epochs * self.batches_per_epoch
         self.total_updates = min(total, cfg.max_updates) if cfg.max_updates else total
-        self.opt = torch.optim.AdamW(
-            self.policy.parameters(), lr=cfg.lr, betas=(0.95, 0.999), weight_decay=cfg.weight_decay
-        )
+        self.opt = make_optimizer(self.policy, cfg.lr, cfg.weight_decay)
         # DP's schedule (diffusers): lr * u / W in the warm-up, then cosine to 0 at the last
         # update; W is capped at 10% of the updates so that short runs still reach the cosine part
         self.warmup = min(cfg.warmup_updates, max(1, self.total_updates // 10))
@@ -332,17 +331,9 @@ class ILTrainer:
                     self.save(run)
                 while self.update < self.total_updates:
                     batch = self.batch(self.update)
-                    loss, info = self.policy.compute_loss(batch, update_index=self.update + 1)
-                    if not torch.isfinite(loss):
-                        raise NonFiniteLoss(f"non-finite loss at update {self.update}: {info}")
-                    self.opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    gn = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.grad_clip)
-                    self.opt.step()
-                    self.sched.step()
-                    self.ema.step(self.policy.parameters())
+                    _, info = update_step(self.policy, self.opt, batch, self.update + 1,
+                                          cfg.grad_clip, ema=self.ema, sched=self.sched)
                     self.update += 1
-                    info["charts/grad_norm"] = float(gn)
                     for k, v in info.items():
                         acc.setdefault(k, []).append(v)
                     bar.update(1)

@@ -15,6 +15,7 @@ The horizon T must be divisible by 2 ** (len(down_dims) - 1).
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 import weakref
@@ -160,7 +161,7 @@ class ConditionalUnet1D(nn.Module):
         )
         cond_dim = step_embed_dim + global_cond_dim
         dims = [action_dim, *self.down_dims]
-        pairs = list(zip(dims[:-1], dims[1:]))
+        pairs = list(itertools.pairwise(dims))
         n = len(pairs)
 
         def res(a: int, b: int) -> FiLMResBlock:
