@@ -190,3 +190,19 @@ def test_rollout_keeps_the_observations_and_images_in_the_encoder_layout(monkeyp
         assert x.shape == (5, 12, 8, 8) and x.max() == 1.0  # the toy's white dot is there
     finally:
         tr.close()
+
+
+def test_a_time_cap_that_stops_short_is_forecast_once_after_the_first_iteration(tmp_path, capsys):
+    # 25.6 s per iteration of 256 steps, a 1-minute cap: after iteration 1 (t = 25.6) one more
+    # whole iteration fits in the 34.4 s left, so ~512 of 2560 steps (and training does stop
+    # at 512, the test above)
+    _train(tmp_path, _cfg(total_steps=2560, max_train_minutes=1.0), clock=lambda t: 0.1 * t.global_step)
+    err = capsys.readouterr().err
+    assert err.count("note: at 10 steps/s this session reaches ~512 of 2,560 steps") == 1
+    assert "max_train_minutes=1.0 (encoders in float32)" in err
+
+
+def test_no_forecast_when_the_cap_leaves_room_for_total_steps(tmp_path, capsys):
+    _train(tmp_path / "a", _cfg(total_steps=512, max_train_minutes=1.0), clock=lambda t: 0.1 * t.global_step)
+    _train(tmp_path / "b", _cfg(total_steps=768, max_train_minutes=None), clock=lambda t: 1e6 * t.global_step)
+    assert "note: at" not in capsys.readouterr().err

@@ -253,10 +253,31 @@ class Trainer:
                     t2 = self.clock()
                     self._last_iter_s = t2 - t0
                     self._log(run, stats, t1 - t0, t2 - t1)
+                    if self._steps_session == cfg.num_envs * cfg.num_steps:
+                        self._forecast()
                     self._maybe_checkpoint(run)
                 return self.save(run, final=True)
         finally:
             self._bar.close()
+
+    def _forecast(self) -> None:
+        """After the session's first iteration: say when the time cap will stop training short
+        of ``total_steps`` (the rate of that iteration, so a rough figure), once, on stderr."""
+        if self._deadline is None or self._last_iter_s <= 0:
+            return
+        per_iter = self.cfg.num_envs * self.cfg.num_steps
+        left_iters = max(0.0, self._deadline - self.clock()) // self._last_iter_s
+        reach = self.global_step + int(left_iters) * per_iter
+        if reach >= self.cfg.total_steps:
+            return
+        print(
+            f"\nnote: at {per_iter / self._last_iter_s:.0f} steps/s this session reaches ~{reach:,} "
+            f"of {self.cfg.total_steps:,} steps before max_train_minutes={self.cfg.max_train_minutes} "
+            f"(encoders in {'bfloat16' if self.method.compute_dtype == torch.bfloat16 else 'float32'}); "
+            f"give it more time with --max-train-minutes M "
+            f"or train to total_steps with --max-train-minutes None",
+            file=sys.stderr,
+        )
 
     def _out_of_time(self) -> bool:
         """Whether the next iteration would end past the ``max_train_minutes`` deadline."""
