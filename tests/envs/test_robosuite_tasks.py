@@ -233,6 +233,7 @@ def test_noise_option_wraps_env():
         ("tactile_model", "gelsight"),
         ("camera", ""),
         ("seed", 1.5),
+        ("object_state", 1),
     ],
 )
 def test_bad_option_values(option, value):
@@ -245,6 +246,24 @@ def test_bad_camera_and_unknown_option():
         make("lift", camera="nope")
     with pytest.raises(ValueError, match="unknown option"):
         make("lift", colour=True)
+
+
+def test_object_state_appends_the_object_poses_to_proprio():
+    plain, priv = make("stack", render_camera=False), make("stack", render_camera=False, object_state=True)
+    try:
+        o, _ = plain.reset(seed=3)
+        p, _ = priv.reset(seed=3)
+        assert priv.observation_space["proprio"].shape == (9 + 23,) and p["proprio"].shape == (32,)
+        np.testing.assert_array_equal(p["proprio"][:9], o["proprio"])  # the usual part is unchanged
+        objects = priv.unwrapped.sim_state()["objects"]
+        # robosuite's Stack object-state starts with cube A's pos + quat, then cube B's
+        np.testing.assert_allclose(p["proprio"][9:12], objects["cubeA"]["pos"], atol=1e-6)
+        np.testing.assert_allclose(p["proprio"][16:19], objects["cubeB"]["pos"], atol=1e-6)
+        p2, *_ = priv.step(np.zeros(7, np.float32))
+        assert p2["proprio"].shape == (32,)
+    finally:
+        plain.close()
+        priv.close()
 
 
 def test_door_keeps_gripper_closed():

@@ -336,3 +336,15 @@ def test_methods_cli_lists_every_method_with_reference(capsys):
     out = capsys.readouterr().out
     assert "momentum = 0.99" in out and "EMA coefficient" in out
     assert main(["show", "no-such-method"]) == 2
+
+
+def test_state_method_is_the_flattened_proprio_and_needs_it():
+    spec = ObsSpec(rgb=(2, 16, 16, 3), tactile=None, proprio=(2, 5))
+    m = build_method("state", spec)
+    x = torch.randn(3, 2, 5)
+    torch.testing.assert_close(m.encode({"proprio": x}), x.reshape(3, 10), rtol=0, atol=0)
+    assert m.feature_dim == 10 and not list(m.parameters())
+    with pytest.raises(ValueError, match=r"\[B, 2, 5\]"):
+        m.encode({"proprio": torch.randn(3, 2, 4)})
+    with pytest.raises(ValueError, match="needs a low-dimensional observation"):
+        build_method("state", ObsSpec(rgb=(2, 16, 16, 3), tactile=None))

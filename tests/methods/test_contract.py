@@ -107,7 +107,7 @@ def test_paper_preset_gives_the_paper_size(name):
     cpu = e.preset_options("cpu")
     if e.family == "baseline":
         assert paper.get("size") == "paper" and cpu.get("size") == "small"
-    elif e.family in ("vitas", "ablation", "reference") and name != "toy-mlp":
+    elif e.family in ("vitas", "ablation", "reference") and name not in ("toy-mlp", "state"):
         assert "encoder_size" not in paper  # ViTaS defaults are the paper's sizes
         m = build_method(name, GRIPPER, **paper)
         assert m.config.encoder_size == "paper"

@@ -73,6 +73,9 @@ class EvalILConfig:
     video_dir: str | None = None
     """write the first successful and the first failed episode (head camera) to
     VIDEO_DIR/success.gif and VIDEO_DIR/failure.gif"""
+    out: str | None = None
+    """write the report here (default: RUN/eval_il.json; give one per process when several
+    evaluations of one run go at once, e.g. episode ranges split over cores)"""
 
     def __post_init__(self) -> None:
         check_int("episodes", self.episodes, lo=1)
@@ -196,7 +199,8 @@ def run_eval(cfg: EvalILConfig) -> dict[str, Any]:
         kw["num_inference_steps"] = cfg.num_inference_steps
     report = evaluate(ckpt, cfg.episodes, cfg.seed, cfg.ema, parse_kv(cfg.env_options, "env_options"),
                       cfg.task, pick_device(cfg.device), cfg.video_dir, **kw)
-    out = (run if (run / "checkpoints").is_dir() else ckpt.parent) / "eval_il.json"
+    out = Path(cfg.out) if cfg.out else (run if (run / "checkpoints").is_dir() else ckpt.parent) / "eval_il.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out, json.dumps(report, indent=2))
     return report
 

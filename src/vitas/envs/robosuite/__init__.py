@@ -18,7 +18,9 @@ Observation (one step, no frame stacking; see ``vitas.envs``):
   "tactile"  float32 [P*C, Ht, Wt]  P pads (2; 4 for dual-arm-lift), pad-major, symlog'd
   "proprio"  float32 [D]            per arm: eef pos (3, world, m), eef quat (4, xyzw, world),
                                     gripper finger qpos (2; 0 for the wiping tool), arms in order
-                                    robot0, robot1 -> D = 9 (single Panda), 18 (two), 7 (wipe)
+                                    robot0, robot1 -> D = 9 (single Panda), 18 (two), 7 (wipe);
+                                    with ``object_state=True`` robosuite's object-state follows
+                                    (privileged; stack +23, assembly +14, wipe +8)
 
 Action, Box [-1, 1] (robosuite OSC_POSE, ``input_ref_frame="base"``, delta mode: 1.0 = 5 cm of
 translation / 0.5 rad of axis-angle rotation per control step at 20 Hz), per arm:

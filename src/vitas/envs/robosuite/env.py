@@ -176,6 +176,8 @@ class RobosuiteTactileEnv(gym.Env):
                 rs_obs[f"robot{i}_eef_quat"],
                 rs_obs[f"robot{i}_gripper_qpos"],
             ]
+        if self.options.object_state:
+            parts.append(rs_obs["object-state"])
         return np.concatenate(parts).astype(np.float32)
 
     def _obs(self, rs_obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

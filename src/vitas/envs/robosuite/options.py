@@ -37,6 +37,11 @@ class RobosuiteOptions:
     the same area; False: robosuite's full visual meshes and markers"""
     seed: int | None = None
     """seed of robosuite's rng at construction (reset(seed=...) reseeds it)"""
+    object_state: bool = False
+    """append robosuite's ``object-state`` (object poses and gripper-to-object vectors, e.g.
+    Stack: cube A / B position and quaternion, gripper-to-A, gripper-to-B, A-to-B; 23 values) to
+    ``proprio``. Privileged simulator state, as in robomimic's low-dim data sets: a diagnostic
+    that separates the policy from perception, not the paper's input"""
 
     def __post_init__(self) -> None:
         def bad(name: str, allowed: str) -> ValueError:
@@ -47,7 +52,7 @@ class RobosuiteOptions:
         check_common_options(
             self.image_size, self.noise, self.render_camera, self.max_episode_steps
         )
-        for name in ("terminate_on_success", "reward_shaping", "light_robot"):
+        for name in ("terminate_on_success", "reward_shaping", "light_robot", "object_state"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise bad(name, "True or False")
         if not isinstance(self.camera, str) or not self.camera:
