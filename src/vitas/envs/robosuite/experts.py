@@ -133,9 +133,12 @@ class StackExpert(_Expert):
                 self._go("approach")
             elif np.linalg.norm(a_pos[:2] - b_pos[:2]) < 0.006:
                 self._go("lower")
-        elif p == "lower":  # A's bottom onto B's top: A centre at B centre + 0.025 + 0.02
+        elif p == "lower":  # A's bottom onto B's top (A centre at B centre + 0.025 + 0.02)
             off = a_pos - eef
-            tgt = np.array([b_pos[0], b_pos[1], b_pos[2] + 0.045]) - off
+            # aim 1 cm below resting, so the descent is still ~6 mm a step at the release
+            # threshold (aiming at rest itself slows to ~2 mm a step there, and a policy that
+            # imitates it hovers just above the threshold without releasing)
+            tgt = np.array([b_pos[0], b_pos[1], b_pos[2] + 0.035]) - off
             act[:3] = _move(tgt, eef, gain=8.0, limit=0.4)
             act[6] = 1
             if a_pos[2] < b_pos[2] + 0.05 or self.t_phase > 40:
