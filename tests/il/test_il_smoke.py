@@ -161,8 +161,8 @@ def test_collect_train_eval_each_method(tmp_path):
                 *TINY_METHOD[method]])
         video = ["--video-dir", str(run / "video")] if method == "vitas" else []
         report = run / "eval_il.json" if method != "dp-cnn" else run / "halves" / "first.json"
-        out = ["--out", str(report)] if method == "dp-cnn" else []  # --out: one report per process
-        assert il_eval.main([str(run), "--episodes", "1", "--env-options", "max_episode_steps=8", *video, *out]) == 0
+        out_flag = ["--out", str(report)] if method == "dp-cnn" else []  # --out: one report per process
+        assert il_eval.main([str(run), "--episodes", "1", "--env-options", "max_episode_steps=8", *video, *out_flag]) == 0
         assert (run / "eval_il.json").exists() == (method != "dp-cnn")
         rep = json.loads(report.read_text())
         if video:  # 8 steps: a failed episode, its 9 head-camera frames 4x enlarged
