@@ -19,6 +19,7 @@ from vitas.il.policy import (
     ema_tensors,
     load_policy,
     make_ema,
+    random_shift,
 )
 from vitas.methods.base import BatchInfo
 
@@ -134,6 +135,74 @@ def test_config_validation():
         DiffusionPolicy(DiffusionPolicyConfig(method_options=TINY_VITAS), PolicyShapes(action_dim=3, tactile=None))
     with pytest.raises(ValueError, match="unknown option"):
         tiny("dp-cnn", {"not_an_option": 1})
+    with pytest.raises(ValueError, match="random_shift"):
+        DiffusionPolicyConfig(random_shift=-1)
+    with pytest.raises(ValueError, match="ddim_eta"):
+        DiffusionPolicyConfig(ddim_eta=1.5)
+
+
+# ---------------------------------------------------------------------------------------------
+# training-only image augmentation and the DDIM eta
+# ---------------------------------------------------------------------------------------------
+def test_random_shift_is_a_replicate_padded_crop_shared_by_the_frames():
+    """Against a second implementation: replicate-pad by p, crop H x W at (p + dy, p + dx)."""
+    x = torch.randint(0, 256, (5, 2, 12, 10, 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(1))
+    y = random_shift(x, 3, generator=torch.Generator().manual_seed(7))
+    shift = torch.randint(-3, 4, (5, 2), generator=torch.Generator().manual_seed(7))
+    assert y.shape == x.shape and y.dtype == torch.uint8
+    padded = torch.nn.functional.pad(x.permute(0, 1, 4, 2, 3).float().flatten(0, 1), (3, 3, 3, 3), mode="replicate")
+    padded = padded.unflatten(0, (5, 2)).permute(0, 1, 3, 4, 2)  # [B, T, H+6, W+6, C]
+    for b, (dy, dx) in enumerate(shift.tolist()):
+        want = padded[b, :, 3 + dy : 3 + dy + 12, 3 + dx : 3 + dx + 10]
+        assert torch.equal(y[b].float(), want)  # both frames of a sample shifted alike
+    assert len({tuple(s) for s in shift.tolist()}) > 1  # the samples' shifts differ
+    assert random_shift(x, 0) is x
+    with pytest.raises(ValueError, match=r"\[B, T, H, W, C\]"):
+        random_shift(x[:, 0], 2)
+
+
+def test_random_shift_applies_in_training_only(monkeypatch):
+    """In train mode the method sees random_shift(images) (same RNG draw); in eval mode, and at
+    random_shift=0, the loss is exactly the unshifted one."""
+    batch = random_batch()
+    p0, p4 = tiny("vitas"), tiny("vitas", random_shift=4)
+    p4.load_state_dict(p0.state_dict())
+    seen = {}
+    forward = type(p4.method).forward
+    monkeypatch.setattr(type(p4.method), "forward", lambda self, obs, info: (seen.update(rgb=obs["rgb"]), forward(self, obs, info))[1])
+    p0.eval(), p4.eval()  # first eval mode (a training call may change the method's state)
+    torch.manual_seed(3)
+    l0 = p0.compute_loss(batch)[0]
+    torch.manual_seed(3)
+    l4 = p4.compute_loss(batch)[0]
+    assert torch.equal(seen["rgb"], batch["obs"]["rgb"]) and torch.equal(l0, l4)
+    p4.train()
+    torch.manual_seed(3)
+    p4.compute_loss(batch)
+    torch.manual_seed(3)
+    assert torch.equal(seen["rgb"], random_shift(batch["obs"]["rgb"], 4))
+    assert not torch.equal(seen["rgb"], batch["obs"]["rgb"])
+
+
+def test_ddim_eta_adds_the_schedulers_noise_and_zero_is_the_default():
+    p = tiny("dp-cnn").eval()
+    p.trace_sampler = False
+    obs = random_batch(2)["obs"]
+    def run(**kw):
+        return p.sample_trajectory(obs, generator=torch.Generator().manual_seed(3), **kw)
+    torch.testing.assert_close(run(), run(ddim_eta=0.0), atol=0, rtol=0)
+    noisy = run(ddim_eta=1.0)
+    assert (noisy - run()).abs().max() > 1e-3
+    with torch.no_grad():  # the reference loop: diffusers' DDIM step with eta=1
+        g = torch.Generator().manual_seed(3)
+        cond = p.method.encode(p._prepare_obs(obs))
+        p.ddim_scheduler.set_timesteps(p.config.num_inference_steps)
+        x = torch.randn((2, p.config.horizon, 3), generator=g)
+        for t in p.ddim_scheduler.timesteps:
+            x = p.ddim_scheduler.step(p.unet(x, t, cond), t, x, eta=1.0, generator=g).prev_sample
+    torch.testing.assert_close(noisy, p.normalizer.unnormalize("action", x), atol=1e-5, rtol=0)
+    p.config.ddim_eta = 1.0  # the config's value is the default
+    torch.testing.assert_close(run(), noisy, atol=0, rtol=0)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -88,6 +88,11 @@ def test_eval_il_flags_and_errors(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         il_eval.main([str(tmp_path / "run"), "--episodes", "0"])
     assert e.value.code == 2
+    eta = parse_cli(il_eval.EvalILConfig, ["RUN", "--ddim-eta", "1.0"], prog="t", description="")
+    assert eta.ddim_eta == 1.0 and cfg.ddim_eta is None  # None: the policy's own value
+    with pytest.raises(SystemExit) as e:
+        il_eval.main([str(tmp_path / "run"), "--ddim-eta", "2"])
+    assert e.value.code == 2
 
 
 def test_collect_flags_and_env_options():

@@ -59,6 +59,8 @@ class EvalILConfig:
     """sampler (default: the policy's)"""
     num_inference_steps: int | None = None
     """DDIM denoising steps (default: the policy's)"""
+    ddim_eta: float | None = None
+    """DDIM's eta (default: the policy's; 0 deterministic, 1 DDPM-level noise per step)"""
     task: str | None = None
     """task (default: the one trained on)"""
     env_options: tuple[str, ...] = ()
@@ -82,6 +84,8 @@ class EvalILConfig:
         check_int("torch_threads", self.torch_threads, lo=0)
         if self.num_inference_steps is not None:
             check_int("num_inference_steps", self.num_inference_steps, lo=1)
+        if self.ddim_eta is not None and not 0.0 <= self.ddim_eta <= 1.0:
+            raise ValueError(f"ddim_eta={self.ddim_eta!r} is invalid; allowed: a number in [0, 1]")
         self.env_options = tuple(self.env_options)
         parse_kv(self.env_options, "env_options")
 
@@ -165,6 +169,7 @@ def evaluate(
         env.close()
     k = sum(r["success"] for r in results)
     lo, hi = wilson_interval(k, episodes)
+    sampler = predict_kw.get("inference", policy.config.inference)
     return {
         "task": task, "method": policy.config.method, "method_options": policy.config.method_options,
         "checkpoint": str(checkpoint), "update": meta.get("update"), "ema": use_ema,
@@ -172,8 +177,10 @@ def evaluate(
         "seed": seed, "env_options": opts,
         "mean_steps": float(np.mean([r["steps"] for r in results])),
         "inference_ms_per_chunk": float(np.mean([r["inference_ms"] for r in results])),
-        "inference": predict_kw.get("inference", policy.config.inference),
-        "num_inference_steps": predict_kw.get("num_inference_steps", policy.config.num_inference_steps),
+        "inference": sampler,
+        "num_inference_steps": (policy.config.num_train_timesteps if sampler == "ddpm"
+                                else predict_kw.get("num_inference_steps", policy.config.num_inference_steps)),
+        **({"ddim_eta": predict_kw.get("ddim_eta", policy.config.ddim_eta)} if sampler == "ddim" else {}),
         **({"videos": videos} if video_dir is not None else {}),
     }
 
@@ -197,6 +204,8 @@ def run_eval(cfg: EvalILConfig) -> dict[str, Any]:
         kw["inference"] = cfg.inference
     if cfg.num_inference_steps:
         kw["num_inference_steps"] = cfg.num_inference_steps
+    if cfg.ddim_eta is not None:
+        kw["ddim_eta"] = cfg.ddim_eta
     report = evaluate(ckpt, cfg.episodes, cfg.seed, cfg.ema, parse_kv(cfg.env_options, "env_options"),
                       cfg.task, pick_device(cfg.device), cfg.video_dir, **kw)
     out = Path(cfg.out) if cfg.out else (run if (run / "checkpoints").is_dir() else ckpt.parent) / "eval_il.json"

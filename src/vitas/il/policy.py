@@ -116,6 +116,12 @@ class DiffusionPolicyConfig:
     """size of the diffusion-step embedding"""
     use_proprio: bool = True
     """give the method proprioception (normalised) when the data has it"""
+    random_shift: int = 0
+    """training-only image augmentation: shift every camera image by up to this many pixels
+    (replicate padding, DrQ's random shift; one shift per sample and camera, shared by its To
+    frames). 0: off. Evaluation and sampling never shift."""
+    ddim_eta: float = 0.0
+    """DDIM's eta at inference: 0 is the deterministic sampler, 1 adds DDPM-level noise per step"""
 
     def __post_init__(self) -> None:
         def bad(name: str, allowed: str) -> ValueError:
@@ -141,6 +147,11 @@ class DiffusionPolicyConfig:
         self.down_dims = tuple(int(d) for d in self.down_dims)
         if self.horizon % (2 ** (len(self.down_dims) - 1)):
             raise bad("horizon", f"a multiple of {2 ** (len(self.down_dims) - 1)} for down_dims={self.down_dims}")
+        if not isinstance(self.random_shift, int) or isinstance(self.random_shift, bool) or self.random_shift < 0:
+            raise bad("random_shift", "an int >= 0 (pixels)")
+        if not isinstance(self.ddim_eta, (int, float)) or isinstance(self.ddim_eta, bool) or not 0.0 <= self.ddim_eta <= 1.0:
+            raise bad("ddim_eta", "a number in [0, 1]")
+        self.ddim_eta = float(self.ddim_eta)
         if self.beta_schedule not in ("linear", "scaled_linear", "squaredcos_cap_v2"):
             raise bad("beta_schedule", "'linear', 'scaled_linear', 'squaredcos_cap_v2'")
 
@@ -231,6 +242,27 @@ class _KeyRecorder(dict):
     def values(self):  # type: ignore[override]
         self.used.update(super().keys())
         return super().values()
+
+
+def random_shift(x: Tensor, pad: int, generator: torch.Generator | None = None) -> Tensor:
+    """DrQ's random-shift augmentation for frame stacks (Kostrikov et al. 2020, as DP's crop).
+
+    x: [B, T, H, W, C] (any dtype). Each sample b is shifted by (dy_b, dx_b), drawn uniformly
+    from {-pad..pad}^2 and shared by its T frames; pixels shifted in from outside repeat the
+    border (replicate padding). out[b, t, i, j] = x[b, t, clamp(i + dy_b), clamp(j + dx_b)].
+    Returns a new tensor of x's shape and dtype; pad=0 returns x unchanged.
+    """
+    if pad == 0:
+        return x
+    if x.dim() != 5:
+        raise ValueError(f"random_shift expects [B, T, H, W, C], got {tuple(x.shape)}")
+    b, _, h, w, _ = x.shape
+    shift = torch.randint(-pad, pad + 1, (b, 2), generator=generator, device=x.device)
+    rows = (torch.arange(h, device=x.device)[None] + shift[:, :1]).clamp_(0, h - 1)  # [B, H]
+    cols = (torch.arange(w, device=x.device)[None] + shift[:, 1:]).clamp_(0, w - 1)  # [B, W]
+    bi = torch.arange(b, device=x.device)[:, None, None]
+    # advanced indices around the T slice: the result is [B, H, W, T, C]
+    return x[bi, :, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2, 4)
 
 
 def spec_keys(spec: ObsSpec) -> tuple[str, ...]:
@@ -355,6 +387,9 @@ class DiffusionPolicy(nn.Module):
         (Eq. 8 with L_policy = loss_diffusion; ViTaS adds loss_con = lambda L_CON and
         loss_recon + loss_kl = mu L_VAE). Logged as losses/<name>, losses/total."""
         obs = self._prepare_obs(batch["obs"])
+        if self.training and self.config.random_shift:
+            for k in [k for k in obs if k.startswith("rgb")]:  # the cameras, [B, To, H, W, 3]
+                obs[k] = random_shift(obs[k], self.config.random_shift)
         action = torch.as_tensor(batch["action"]).to(self.device)
         b = action.shape[0]
         if action.shape[1:] != (self.config.horizon, self.shapes.action_dim):
@@ -388,6 +423,7 @@ class DiffusionPolicy(nn.Module):
     def sample_trajectory(
         self, obs: dict[str, Tensor], generator: torch.Generator | None = None,
         inference: str | None = None, num_inference_steps: int | None = None,
+        ddim_eta: float | None = None,
     ) -> Tensor:
         """Denoise a full action sequence [B, horizon, A] (unnormalised) for observations [B, To, ...]."""
         inference = inference or self.config.inference
@@ -400,6 +436,8 @@ class DiffusionPolicy(nn.Module):
         if inference == "ddpm":
             steps = self.config.num_train_timesteps
         sched.set_timesteps(steps, device=cond.device)
+        eta = self.config.ddim_eta if ddim_eta is None else float(ddim_eta)
+        step_kw = {"eta": eta} if inference == "ddim" and eta else {}
         x = torch.randn(
             (b, self.config.horizon, self.shapes.action_dim), generator=generator, device=cond.device
         )
@@ -407,7 +445,7 @@ class DiffusionPolicy(nn.Module):
         step = self.unet.traced_step(x, films[0]) if self.trace_sampler and films else None
         for t, film in zip(sched.timesteps, films):
             eps = step(x, *(v for pair in film for v in pair)) if step is not None else self.unet(x, t, films=film)
-            x = sched.step(eps, t, x, generator=generator).prev_sample
+            x = sched.step(eps, t, x, generator=generator, **step_kw).prev_sample
         return self.normalizer.unnormalize("action", x)
 
     @torch.no_grad()
