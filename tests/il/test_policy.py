@@ -184,8 +184,8 @@ def test_random_shift_applies_in_training_only(monkeypatch):
     assert not torch.equal(seen["rgb"], batch["obs"]["rgb"])
 
 
-def test_ddim_eta_adds_the_schedulers_noise_and_zero_is_the_default():
-    p = tiny("dp-cnn").eval()
+def test_ddim_eta_adds_the_schedulers_noise_and_the_config_sets_the_default():
+    p = tiny("dp-cnn", ddim_eta=0.0).eval()
     p.trace_sampler = False
     obs = random_batch(2)["obs"]
     def run(**kw):
@@ -279,8 +279,9 @@ def test_sampled_actions_equal_the_reference_sampler_on_the_same_weights(monkeyp
         sched = p.ddim_scheduler if sampler == "ddim" else p.noise_scheduler
         sched.set_timesteps(p.config.num_inference_steps if sampler == "ddim" else 100)
         x = torch.randn((b, p.config.horizon, 3), generator=g)
+        eta = {"eta": p.config.ddim_eta} if sampler == "ddim" else {}  # DDIM's noise (default 1)
         for t in sched.timesteps:
-            x = sched.step(p.unet(x, t, cond), t, x, generator=g).prev_sample
+            x = sched.step(p.unet(x, t, cond), t, x, generator=g, **eta).prev_sample
         ref = p.normalizer.unnormalize("action", x)
     torch.testing.assert_close(fast, ref, atol=1e-4, rtol=0)
 

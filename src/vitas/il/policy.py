@@ -120,8 +120,10 @@ class DiffusionPolicyConfig:
     """training-only image augmentation: shift every camera image by up to this many pixels
     (replicate padding, DrQ's random shift; one shift per sample and camera, shared by its To
     frames). 0: off. Evaluation and sampling never shift."""
-    ddim_eta: float = 0.0
-    """DDIM's eta at inference: 0 is the deterministic sampler, 1 adds DDPM-level noise per step"""
+    ddim_eta: float = 1.0
+    """DDIM's eta at inference: 0 is the deterministic sampler (DP's), 1 adds DDPM-level noise
+    per step. 1 by default: on stack (state policy, 50 episodes) eta 1 gave 22/50 and eta 0 8/50
+    from the same weights (docs/results.md, "Imitation learning")"""
 
     def __post_init__(self) -> None:
         def bad(name: str, allowed: str) -> ValueError:
