@@ -52,6 +52,13 @@ def pick_device(requested: str = "auto") -> torch.device:
 VALID_PRECISIONS = ("auto", "fp32", "bf16")
 
 
+def fused_optimizer(device: torch.device) -> bool | None:
+    """``fused=`` for torch's Adam/AdamW on ``device``: True on CPU and CUDA (one kernel over all
+    parameters; on a CPU ~3x faster than the per-tensor loop, the same update rule), else None
+    (torch's default implementation, e.g. on MPS)."""
+    return True if device.type in ("cpu", "cuda") else None
+
+
 def cpu_has_native_bf16() -> bool:
     """True when this CPU computes bfloat16 natively (Intel AMX tiles or AVX512-BF16).
 

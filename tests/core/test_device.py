@@ -34,3 +34,13 @@ def test_pick_precision_rules(monkeypatch):
 
 def test_cpu_bf16_probe_is_a_bool():
     assert isinstance(D.cpu_has_native_bf16(), bool)
+
+
+def test_fused_optimizer_is_used_on_cpu_and_cuda_only():
+    from vitas.device import fused_optimizer
+
+    assert fused_optimizer(torch.device("cpu")) is True
+    assert fused_optimizer(torch.device("cuda", 0)) is True
+    assert fused_optimizer(torch.device("mps")) is None  # torch's default implementation
+    opt = torch.optim.Adam([torch.nn.Parameter(torch.zeros(2))], fused=fused_optimizer(torch.device("cpu")))
+    assert opt.defaults["fused"] is True

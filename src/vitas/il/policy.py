@@ -38,6 +38,7 @@ from torch import Tensor, nn
 
 from vitas.checkpoint import load_checkpoint, load_module_state, unprefixed
 from vitas.config import NonFiniteLoss
+from vitas.device import fused_optimizer
 from vitas.il.unet import ConditionalUnet1D
 from vitas.methods.base import BatchInfo, Method
 from vitas.methods.registry import build_method, method_info
@@ -496,9 +497,8 @@ def make_ema(policy: nn.Module, power: float = 0.75, max_decay: float = 0.9999):
 def make_optimizer(policy: nn.Module, lr: float, weight_decay: float) -> torch.optim.AdamW:
     """DP's AdamW (betas 0.95, 0.999); fused (one kernel over all parameters) on CPU and CUDA,
     ~3x cheaper than torch's per-tensor loop on a CPU (docs/benchmarks.md)."""
-    fused = next(policy.parameters()).device.type in ("cpu", "cuda")
-    return torch.optim.AdamW(policy.parameters(), lr=lr, betas=(0.95, 0.999),
-                             weight_decay=weight_decay, fused=fused or None)
+    return torch.optim.AdamW(policy.parameters(), lr=lr, betas=(0.95, 0.999), weight_decay=weight_decay,
+                             fused=fused_optimizer(next(policy.parameters()).device))
 
 
 def update_step(policy: DiffusionPolicy, opt: torch.optim.Optimizer, batch: dict, update_index: int,

@@ -48,7 +48,7 @@ from vitas.checkpoint import (
     unprefixed,
 )
 from vitas.config import run_command
-from vitas.device import pick_device
+from vitas.device import fused_optimizer, pick_device
 from vitas.envs.registry import resolve_options
 from vitas.envs.vector import count_env_errors, make_vector_env, task_env_fns
 from vitas.rl.agent import build_agent, env_spec, make_obs_normalizer, obs_to_torch, seed_everything
@@ -98,11 +98,8 @@ class Trainer:
             self.envs.close()
             raise
         params = list(self.method.parameters()) + list(self.policy.parameters())
-        # fused Adam (one kernel over all parameters; on CPU ~3x faster than the per-tensor loop,
-        # the same update rule): available for CPU and CUDA tensors
-        fused = device.type in ("cpu", "cuda")
         self.optimizer = torch.optim.Adam(
-            params, lr=cfg.learning_rate, eps=cfg.adam_eps, fused=fused or None
+            params, lr=cfg.learning_rate, eps=cfg.adam_eps, fused=fused_optimizer(device)
         )
         self.perm_gen = torch.Generator().manual_seed(cfg.seed)
         self.reward_norm = RewardNormalizer(cfg.num_envs, cfg.gamma, clip=cfg.reward_clip)
