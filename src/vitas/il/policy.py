@@ -391,7 +391,7 @@ class DiffusionPolicy(nn.Module):
         loss_recon + loss_kl = mu L_VAE). Logged as losses/<name>, losses/total."""
         obs = self._prepare_obs(batch["obs"])
         if self.training and self.config.random_shift:
-            for k in [k for k in obs if k.startswith("rgb")]:  # the cameras, [B, To, H, W, 3]
+            for k in [k for k in obs if k in CAMERAS]:  # [B, To, H, W, 3]
                 obs[k] = random_shift(obs[k], self.config.random_shift)
         action = torch.as_tensor(batch["action"]).to(self.device)
         b = action.shape[0]
