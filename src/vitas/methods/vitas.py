@@ -120,6 +120,12 @@ class ViTaSConfig:
     block_vae_grad: bool = False
     """the paper's Fig. 6 (c) ablation: L_VAE gives no gradient to the encoders (the condition c
     is detached); the CVAE's own networks still train"""
+    extra_cameras: tuple[str, ...] = ()
+    """a vitas variant, not the paper's method: cameras besides the head camera 'rgb' (keys of
+    ``ObsSpec.cameras``, e.g. the demonstrations' ``rgb_wrist``), each encoded by its own vision
+    encoder (same architecture) whose embedding is appended to the policy feature. They take
+    no part in L_CON or the CVAE (which keep the head camera and touch); only the policy loss
+    trains them. () = the paper's method"""
 
     def __post_init__(self) -> None:
         check_int("embed_dim", self.embed_dim, lo=1)
@@ -148,6 +154,13 @@ class ViTaSConfig:
                 )
             self.encoder = "shared"
         self.unified = self.encoder == "shared"
+        if isinstance(self.extra_cameras, str):  # key=value form: extra_cameras=rgb_wrist,rgb_side
+            self.extra_cameras = tuple(c.strip() for c in self.extra_cameras.strip("[]").split(",") if c.strip())
+        cams = self.extra_cameras
+        check(isinstance(cams, (tuple, list)) and all(isinstance(c, str) and c for c in cams)
+              and len(set(cams)) == len(cams) and "rgb" not in cams,
+              "extra_cameras", cams, "distinct camera keys other than 'rgb' (e.g. rgb_wrist)")
+        self.extra_cameras = tuple(cams)
         if self.encoder != "separate" and not self.use_tactile:
             raise ValueError(f"encoder={self.encoder!r} needs use_tactile=True")
 
@@ -199,10 +212,21 @@ class ViTaSRepresentation(Method):
             if cfg.use_tactile:
                 self.tactile = TactileEncoder.from_spec(spec, d, cfg.encoder_size)
         n_mod = 2 if (cfg.use_tactile and cfg.encoder != "fused") else 1  # embeddings
+        missing = [c for c in cfg.extra_cameras if c not in spec.cameras]
+        if missing:
+            raise ValueError(
+                f"extra_cameras {missing} are not in the observation spec; its extra cameras: "
+                f"{spec.cameras} (PPO tasks have only 'rgb'; demonstrations from `vitas collect` "
+                f"have rgb_wrist and rgb_side)"
+            )
+        # the extra-camera variant: one vision encoder per extra camera, policy feature only
+        self.extra_vision = nn.ModuleDict(
+            {c: VisionEncoder.from_spec(spec, d, cfg.encoder_size) for c in cfg.extra_cameras}
+        )
         self.proprio_dim = (
             spec.proprio[0] * spec.proprio[1] if (cfg.use_proprio and spec.proprio) else 0
         )
-        self.feature_dim = n_mod * d + self.proprio_dim
+        self.feature_dim = (n_mod + len(cfg.extra_cameras)) * d + self.proprio_dim
         self.cvae = (
             CVAE(n_mod * d, h, cfg.latent_dim, size=cfg.cvae_size) if cfg.use_cvae else None
         )
@@ -249,12 +273,15 @@ class ViTaSRepresentation(Method):
 
     def _features(self, obs: dict[str, Tensor], v: Tensor, t: Tensor | None) -> Tensor:
         parts = [v] if t is None else [v, t]
+        if len(self.extra_vision):  # variant extra_cameras: [B, D] per camera, in config order
+            with self.autocast():
+                parts += [net(obs[c]).float() for c, net in self.extra_vision.items()]
         if self.proprio_dim:
             parts.append(obs["proprio"].float().flatten(1))
         return torch.cat(parts, dim=1)
 
     def encode(self, obs: dict[str, Tensor]) -> Tensor:
-        """Policy features [B, feature_dim] = concat(vision, tactile[, proprio])."""
+        """Policy features [B, feature_dim] = concat(vision, tactile[, extra cameras][, proprio])."""
         v, t = self.embed(obs)
         return self._features(obs, v, t)
 
