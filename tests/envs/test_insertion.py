@@ -95,7 +95,7 @@ def test_camera_obs_and_render():
     env = E.make("insertion-easy")
     try:
         obs, _ = env.reset(seed=0)
-        assert obs["rgb"].shape == (64, 64, 3) and obs["rgb"].dtype == np.uint8
+        assert obs["rgb"].shape == (32, 32, 3) and obs["rgb"].dtype == np.uint8  # its default
         assert obs["rgb"].std() > 5  # a real picture, not a blank
         np.testing.assert_array_equal(env.render(), obs["rgb"])
         renderer = env.unwrapped._renderer

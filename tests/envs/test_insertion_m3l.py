@@ -345,7 +345,7 @@ def test_noisy_variant_is_m3l_with_noise_and_seeded():
 
 # ---------------------------------------------------------------- the old tasks
 EASY_TODAY = {
-    "image_size": 64,
+    "image_size": 32,  # 64 until 2026-12-21 (the main job's camera, docs/training.md)
     "noise": 0.0,
     "render_camera": True,
     "max_episode_steps": 120,

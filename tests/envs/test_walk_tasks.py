@@ -53,7 +53,7 @@ def test_walk_task(task):
         obs, info = env.reset(seed=7)
         assert type(info["is_success"]) is bool
         _check_obs(env, obs, c)
-        assert obs["rgb"].shape[0] == 64
+        assert obs["rgb"].shape[0] == (32 if task == "insertion-easy" else 64)  # its default
         assert obs["tactile"].shape[1:] in ((32, 32), (16, 16))
         rng = np.random.default_rng(0)
         actions = rng.uniform(-1, 1, size=(N_STEPS, *env.action_space.shape)).astype(np.float32)

@@ -196,7 +196,7 @@ def test_make_env_insertion_and_vector_thunks():
     env = make_env("insertion-easy", frame_stack=4, seed=0)
     try:
         obs, _ = env.reset(seed=1)
-        assert obs["rgb"].shape == (4, 64, 64, 3)
+        assert obs["rgb"].shape == (4, 32, 32, 3)  # insertion-easy: 32x32 camera
         assert obs["tactile"].shape == (4, 6, 32, 32)
         assert obs["proprio"].shape == (4, 4)
         assert env.get_wrapper_attr("tactile_channels") == 3

@@ -206,7 +206,7 @@ def test_print_config_shows_the_resolved_run_and_writes_nothing(preset, tmp_path
         assert out["method"]["parameters"] > 0
         # the task's options after its defaults, with the flag applied
         assert out["env"]["options"]["noise"] == 0.05
-        assert out["env"]["options"]["image_size"] == 64 and out["env"]["action_dim"] == 3
+        assert out["env"]["options"]["image_size"] == 32 and out["env"]["action_dim"] == 3  # insertion-easy
     assert main(["--preset", preset, "--print-config"]) == 0
     vitas_cfg = json.loads(capsys.readouterr().out)["method"]["config"]
     want = ("paper", "paper", 1.0, 0.1) if preset == "paper" else ("small", "small", 0.1, 0.01)
@@ -249,3 +249,20 @@ def test_a_removed_field_loads_when_it_meant_todays_behaviour_and_is_refused_oth
         TrainConfig.from_dict({**d, "encoder_epochs": 2})
     with pytest.raises(ValueError, match=r"unknown config field\(s\) \['no_such_field'\]"):
         TrainConfig.from_dict({**d, "no_such_field": 1})
+
+
+def test_pin_image_size_keeps_the_camera_a_run_was_trained_at():
+    """Old run folders recorded no image_size; insertion-easy's default went 64 -> 32, so a
+    resumed or evaluated run takes the size from its checkpoint's spec."""
+    from vitas.rl.config import pin_image_size
+
+    old = {"task": "insertion-easy", "env_options": []}
+    spec = {"rgb": [4, 64, 64, 3], "tactile": [4, 6, 32, 32]}
+    assert pin_image_size(old, spec)["env_options"] == ["image_size=64"]
+    assert old["env_options"] == []  # the input is not modified
+    given = {"task": "insertion-easy", "env_options": ["noise=0.1", "image_size = 16"]}
+    assert pin_image_size(given, spec) is given  # an explicit size wins
+    assert pin_image_size(old, {"rgb": None, "tactile": [4, 6, 32, 32]}) is old  # no camera
+    assert pin_image_size(old, None) is old
+    cfg = TrainConfig.from_dict({**TrainConfig().to_dict(), **pin_image_size(old, spec)})
+    assert cfg.env_kwargs == {"image_size": 64}

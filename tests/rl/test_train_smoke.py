@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 VITAS = [sys.executable, "-m", "vitas.cli"]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 
@@ -86,3 +88,31 @@ def test_eval_of_a_corrupt_checkpoint_is_a_clear_error(tmp_path):
     (tmp_path / "step_0000000001.json").write_text("{not json")
     p = _run(["eval", str(tmp_path / "step_0000000001.json")], timeout=60)
     assert p.returncode == 2 and "corrupt" in p.stderr
+
+
+@pytest.mark.slow
+def test_a_run_from_before_a_default_camera_change_resumes_and_evaluates(tmp_path):
+    """A run folder records the task options it was given, not the task's defaults. A run from
+    before insertion-easy's camera went 64 -> 32 (simulated: trained at 16 px, the option then
+    removed from its records) resumes and evaluates at the size of its checkpoints' spec."""
+    run = tmp_path / "run"
+    base = ["--task", "insertion-easy", "--num-envs", "1", "--num-steps", "128",
+            "--minibatch-size", "64", "--update-epochs", "1", "--eval-episodes", "0", "--no-progress"]
+    p = _run(["train", *base, "--total-steps", "128", "--run-dir", str(run),
+              "--env-options", "image_size=16", "max_episode_steps=20"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    # what an old run looks like: no image_size anywhere in its records
+    cfg = json.loads((run / "config.json").read_text())
+    cfg["env_options"] = ["max_episode_steps=20"]
+    (run / "config.json").write_text(json.dumps(cfg))
+    for ck in (run / "checkpoints").glob("*.json"):
+        rec = json.loads(ck.read_text())
+        assert rec["meta"]["spec"]["rgb"][1] == 16
+        rec["meta"]["config"]["env_options"] = ["max_episode_steps=20"]
+        ck.write_text(json.dumps(rec))
+    p = _run(["train", "--resume", str(run), "--total-steps", "256", "--no-progress"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert json.loads(p.stdout)["steps"] == 256
+    p = _run(["eval", str(run), "--episodes", "1"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert json.loads(p.stdout)["episodes"] == 1

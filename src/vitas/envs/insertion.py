@@ -32,8 +32,9 @@ Success: dist < ``SUCCESS_DIST`` (4 mm) -> terminated. Truncation after ``max_ep
 Reset randomisation: peg shape uniformly from ``peg_shapes``; holder centre uniform in
 [-holder_range, holder_range]^2; gripper start x, y = uniform +-1 cm, peg bottom ``start_height``
 above the holder top.
-Observation: rgb [image_size, image_size, 3] uint8 from the fixed camera "cam" (64x64, no
-anti-aliasing, no shadows, one light; pads' reference geoms and sites hidden); tactile
+Observation: rgb [image_size, image_size, 3] uint8 from the fixed camera "cam" (64x64 by
+default, 32x32 for insertion-easy; no anti-aliasing, no shadows, one light; pads' reference
+geoms and sites hidden); tactile
 [2*C, Ht, Wt] float32 (pad32: [6, 32, 32]; real16: [2, 16, 16]); proprio [4] float32 =
 (gripper x, y, z in metres, finger gap in metres).
 """
@@ -624,7 +625,11 @@ register_task(
         "clearance": 0.004,
         "start_height": 0.02,
         "max_episode_steps": 120,
+        # 32x32 camera (since 2026-12-21): half the main job's update cost at the 64x64 runs'
+        # sample efficiency (docs/training.md); image_size=64 restores the earlier task
+        "image_size": 32,
     },
-    "easier insertion for CPU demos: box peg only, 4 mm clearance, holder +-1.5 cm, 120 steps",
+    "easier insertion for CPU demos: box peg only, 4 mm clearance, holder +-1.5 cm, 120 steps, "
+    "32x32 camera",
     "mujoco",
 )

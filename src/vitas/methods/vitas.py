@@ -155,7 +155,8 @@ class ViTaSConfig:
             self.encoder = "shared"
         self.unified = self.encoder == "shared"
         if isinstance(self.extra_cameras, str):  # key=value form: extra_cameras=rgb_wrist,rgb_side
-            self.extra_cameras = tuple(c.strip() for c in self.extra_cameras.strip("[]").split(",") if c.strip())
+            names = self.extra_cameras.strip("[]").split(",")
+            self.extra_cameras = tuple(c.strip() for c in names if c.strip())
         cams = self.extra_cameras
         check(isinstance(cams, (tuple, list)) and all(isinstance(c, str) and c for c in cams)
               and len(set(cams)) == len(cams) and "rgb" not in cams,

@@ -245,6 +245,22 @@ class TrainConfig:
         return config_from_dict(cls, d, "config")
 
 
+def pin_image_size(config: dict[str, Any], spec: dict[str, Any] | None) -> dict[str, Any]:
+    """A saved run config (``config.json``, a checkpoint's ``meta["config"]``) with the camera
+    size the run was trained at added to its ``env_options``, read from the checkpoint's
+    observation spec (``spec["rgb"]`` = [F, H, W, 3]); unchanged when the options name
+    ``image_size`` or there is no camera.
+
+    Run folders record the task options that were given, not the task's defaults, and a
+    default can change (insertion-easy's camera went from 64x64 to 32x32 on 2026-12-21): a run
+    resumed or evaluated later must still see the frames its encoders were built for."""
+    rgb = (spec or {}).get("rgb")
+    opts = list(config.get("env_options") or [])
+    if not rgb or any(str(o).split("=", 1)[0].strip() == "image_size" for o in opts):
+        return config
+    return {**config, "env_options": [*opts, f"image_size={int(rgb[1])}"]}
+
+
 # The `paper` preset: the released ViTaS code's PPO (shared/notes/reference_implementations.md).
 _PAPER: dict[str, Any] = {
     "num_envs": 32,

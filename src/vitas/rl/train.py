@@ -39,10 +39,12 @@ from tqdm import tqdm
 
 from vitas.checkpoint import (
     CheckpointError,
+    list_checkpoints,
     load_module_state,
     load_optimizer_state,
     optimizer_state,
     prefixed,
+    read_checkpoint_meta,
     restore_rng_state,
     rng_state,
     unprefixed,
@@ -52,7 +54,7 @@ from vitas.device import fused_optimizer, pick_device
 from vitas.envs.registry import resolve_options
 from vitas.envs.vector import count_env_errors, make_vector_env, task_env_fns
 from vitas.rl.agent import build_agent, env_spec, make_obs_normalizer, obs_to_torch, seed_everything
-from vitas.rl.config import TrainConfig, parse_config, parse_resume
+from vitas.rl.config import TrainConfig, parse_config, parse_resume, pin_image_size
 from vitas.rl.evaluate import evaluate_checkpoint
 from vitas.rl.ppo import (
     PPOHyper,
@@ -626,6 +628,17 @@ def run_training(cfg: TrainConfig, resume_dir: Path | None = None) -> int:
     return 0
 
 
+def _newest_spec(checkpoints: Path) -> dict[str, Any] | None:
+    """The observation spec recorded by the newest readable checkpoint (None without one; the
+    resume itself then reports which checkpoints it skipped and why)."""
+    for base in reversed(list_checkpoints(checkpoints)):
+        try:
+            return read_checkpoint_meta(base, kind=CKPT_KIND)["meta"].get("spec")
+        except CheckpointError:
+            continue
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     """``vitas train [FLAGS]`` or ``vitas train --resume RUN_DIR [FLAGS]``; the exit code
     (``vitas.config.run_command``: 2 bad input, 3 non-finite loss, 130 interrupted)."""
@@ -634,7 +647,9 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         if any(a == "--resume" or a.startswith("--resume=") for a in argv):
             args = parse_resume(argv)
-            cfg = args.apply(RunFolder.open(args.resume).read_config())
+            folder = RunFolder.open(args.resume)
+            saved = pin_image_size(folder.read_config(), _newest_spec(folder.checkpoints_dir))
+            cfg = args.apply(saved)
             return run_training(cfg, resume_dir=Path(args.resume))
         cfg = parse_config(argv)
         if cfg.print_config:

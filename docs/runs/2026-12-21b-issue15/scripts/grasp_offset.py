@@ -4,6 +4,7 @@ import sys, numpy as np, torch
 from vitas import envs
 from vitas.il.policy import load_policy
 from vitas.il.evaluate import rollout
+from vitas.il.collect import EXTRA_CAMERAS, CameraRig
 from vitas.checkpoint import read_checkpoint_meta
 ckpt, n, seed0 = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 eta = float(sys.argv[4]) if len(sys.argv) > 4 else None
@@ -21,10 +22,12 @@ def step(a):
     return orig_step(a)
 env.step = step
 gen = torch.Generator().manual_seed(seed0)
+extra = {k: EXTRA_CAMERAS[k] for k in pol.obs_keys if k in EXTRA_CAMERAS}  # e.g. the wrist camera
+rig = CameraRig(env, extra, pol.shapes.image_size) if extra else None
 offs = []
 for i in range(n):
     rec.clear()
-    r = rollout(env, pol, seed0 + i, meta["env_options"]["max_episode_steps"], None, gen)
+    r = rollout(env, pol, seed0 + i, meta["env_options"]["max_episode_steps"], rig, gen)
     off = rec.get("off", np.full(3, np.nan)); offs.append(off)
     print(seed0 + i, "success" if r["success"] else "fail", "eef-A at first close cm", np.round(off, 1), flush=True)
 offs = np.array(offs); print("mean |offset| cm (x, y, z):", np.round(np.nanmean(np.abs(offs), 0), 2))
