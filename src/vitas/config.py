@@ -49,6 +49,27 @@ def parse_value(text: str) -> Any:
         return text
 
 
+def split_names(value: Any, all_names: tuple[str, ...] | None = None) -> Any:
+    """A list-of-names option in its ``key=value`` text form as a tuple: ``"a,b"`` or
+    ``"[a, b]"`` -> ``("a", "b")`` (blanks dropped); ``"all"`` -> ``all_names`` when given.
+    Any other value (a list from JSON, a tuple, a bad type) is returned unchanged for the
+    caller's own check."""
+    if not isinstance(value, str):
+        return value
+    if all_names is not None and value == "all":
+        return tuple(all_names)
+    return tuple(n.strip() for n in value.strip("[]").split(",") if n.strip())
+
+
+def format_value(value: Any) -> str:
+    """The text ``parse_value`` reads back as ``value`` (the right side of ``k=<this>``): a
+    string as itself unless it would read back as something else ("5", "true"), then quoted
+    JSON; anything else as JSON (tuples become lists)."""
+    if isinstance(value, str) and parse_value(value) == value:
+        return value
+    return json.dumps(value)
+
+
 def parse_kv(items: Iterable[str], what: str) -> dict[str, Any]:
     """``("k=5", "tau=0.1", "variant=paper")`` -> ``{"k": 5, "tau": 0.1, "variant": "paper"}``.
 

@@ -62,7 +62,7 @@ from vitas.client import ArraySpec, PolicySpec
 from vitas.il.policy import POLICY_KIND, DiffusionPolicy, load_policy, observation_keys
 from vitas.methods.base import Method
 from vitas.methods.registry import build_method
-from vitas.rl.config import TrainConfig, pin_image_size
+from vitas.rl.config import TrainConfig, pin_task_options
 from vitas.rl.ppo import ActorCritic, ObsNormalizer
 from vitas.spec import ObsSpec
 
@@ -309,7 +309,9 @@ def export_bundle(run: str | Path, out: str | Path, checkpoint: str | Path | Non
                   "task": meta.get("task"), "env_options": meta.get("env_options", {}), "ema": use_ema}
         return save_diffusion_bundle(policy, out, source)
     tensors, meta = load_checkpoint(base, kind=PPO_KIND)
-    cfg = TrainConfig.from_dict(pin_image_size(meta["config"], meta.get("spec")))
+    cfg = TrainConfig.from_dict(
+        pin_task_options(meta["config"], meta.get("spec"), meta.get("task_options"))
+    )
     spec = _obs_spec_from_json(meta["spec"], f"{base}.json")
     method = build_method(meta["method"], spec, **meta["method_kwargs"])
     actor = ActorCritic(method.feature_dim, int(meta["action_dim"]), tuple(cfg.hidden_sizes),

@@ -2,7 +2,8 @@
 
 Generic (used by the PPO trainer and the Diffusion-Policy trainer). Layout of one run::
 
-  <run>/config.json          the full training config (written once, at creation)
+  <run>/config.json          the full training config (written at creation; the PPO trainer adds
+                             ``task_options``, every task option, defaults included)
   <run>/metrics.jsonl        one JSON object per update/log event, each with an integer "step"
   <run>/tb/                  TensorBoard event files (same scalars as metrics.jsonl)
   <run>/checkpoints/         step_<N>.safetensors + step_<N>.json (see vitas.checkpoint)

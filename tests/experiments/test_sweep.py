@@ -125,6 +125,35 @@ def test_an_option_a_method_does_not_take_is_caught_by_building_it(tmp_path, cap
     assert not root.exists()  # nothing written, Ray never started
 
 
+def test_a_changed_task_default_is_caught_and_can_be_pinned(tmp_path, capsys):
+    """sweep.json records every task option the runs get, defaults included: when a default
+    changes between two calls (simulated: the record says 64 where insertion-easy's default is
+    now 32) the sweep refuses the root and names the flag that keeps the grid; with that flag
+    it is the same grid, however the options are spelled."""
+    from vitas.envs.registry import recorded_options
+
+    sweep, _ = parse_sweep(sweep_args(tmp_path, *TINY))
+    write_record(sweep, ["first"])
+    rec = json.loads((tmp_path / "sweep.json").read_text())
+    assert rec["task_options"] == {"insertion-easy": recorded_options("insertion-easy")}
+    rec["task_options"]["insertion-easy"]["image_size"] = 64
+    (tmp_path / "sweep.json").write_text(json.dumps(rec))
+    assert main(dry(sweep_args(tmp_path, *TINY))) == 2
+    err = capsys.readouterr().err
+    assert ("task option insertion-easy.image_size: recorded 64, now 32 "
+            "(pass --env-options image_size=64 to keep the grid)") in err, err
+    pinned = sweep_args(tmp_path, "--env-options", "image_size=64", *TINY)
+    assert main(dry(pinned)) == 0, capsys.readouterr().err
+    assert main(dry(sweep_args(tmp_path, "--env-options", "image_size=64", "noise=0.1", *TINY))) == 2
+    assert "task option insertion-easy.noise: recorded 0.0, now 0.1" in capsys.readouterr().err
+    # a record from before 2026-12-21 (no task_options) is still compared by its given options
+    del rec["task_options"]
+    (tmp_path / "sweep.json").write_text(json.dumps(rec))
+    assert main(dry(sweep_args(tmp_path, *TINY))) == 0, capsys.readouterr().err
+    assert main(dry(pinned)) == 2
+    assert "env_options: recorded {}, now {'image_size': 64}" in capsys.readouterr().err
+
+
 def test_a_root_holding_a_different_grid_is_an_error(tmp_path, capsys):
     sweep, _ = parse_sweep(sweep_args(tmp_path, *TINY))
     write_record(sweep, ["first"])

@@ -266,3 +266,42 @@ def test_pin_image_size_keeps_the_camera_a_run_was_trained_at():
     assert pin_image_size(old, None) is old
     cfg = TrainConfig.from_dict({**TrainConfig().to_dict(), **pin_image_size(old, spec)})
     assert cfg.env_kwargs == {"image_size": 64}
+
+
+def test_pin_task_options_rebuilds_the_task_a_run_recorded():
+    """Since 2026-12-21 a run records every task option (defaults included). A recorded value
+    whose default has changed since is pinned; given options and unchanged defaults are not
+    repeated; without a record the camera size comes from the checkpoint's spec."""
+    from vitas.envs.registry import recorded_options
+    from vitas.rl.config import pin_task_options
+
+    now = recorded_options("insertion-easy")
+    assert now["image_size"] == 32 and now["peg_shapes"] == ["box"]  # JSON form: a list
+    # the defaults as they are today: nothing to pin (the tuple default equals the list record)
+    cfg = {"task": "insertion-easy", "env_options": ["noise=0.1"], "task_options": {**now, "noise": 0.1}}
+    assert pin_task_options(cfg) == {"task": "insertion-easy", "env_options": ["noise=0.1"]}
+    # two defaults changed since the run (camera 64, a string that reads as a number)
+    old = {**now, "image_size": 64, "tactile_model": "5", "holder_range": 0.0125}
+    cfg = {"task": "insertion-easy", "env_options": ["holder_range=0.0125"], "task_options": old}
+    pinned = pin_task_options(cfg)
+    assert pinned["env_options"] == ["holder_range=0.0125", "image_size=64", 'tactile_model="5"']
+    assert "task_options" not in pinned and "task_options" in cfg  # the input is not modified
+    parsed = TrainConfig.from_dict({**TrainConfig().to_dict(), **pinned}).env_kwargs
+    assert parsed == {"holder_range": 0.0125, "image_size": 64, "tactile_model": "5"}
+    # the record can come from a checkpoint's meta instead of the config
+    assert pin_task_options({"task": "insertion-easy"}, None, {**now, "image_size": 64}) == {
+        "task": "insertion-easy", "env_options": ["image_size=64"]}
+    # no record (runs from before): the spec's camera size, as pin_image_size
+    spec = {"rgb": [4, 64, 64, 3]}
+    assert pin_task_options({"task": "insertion-easy", "env_options": []}, spec)["env_options"] == [
+        "image_size=64"]
+
+
+def test_format_value_reads_back_as_the_value():
+    from vitas.config import format_value, parse_value
+
+    for v in ["pad32", "5", "true", "null", "a b", 5, 0.0125, 3.141592653589793, True, None,
+              ["box", "cyl"], {"a": 1}]:
+        assert parse_value(format_value(v)) == v, v
+    assert format_value("pad32") == "pad32" and format_value("5") == '"5"'
+    assert format_value(("box",)) == '["box"]'

@@ -91,24 +91,34 @@ def test_eval_of_a_corrupt_checkpoint_is_a_clear_error(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_run_from_before_a_default_camera_change_resumes_and_evaluates(tmp_path):
-    """A run folder records the task options it was given, not the task's defaults. A run from
-    before insertion-easy's camera went 64 -> 32 (simulated: trained at 16 px, the option then
-    removed from its records) resumes and evaluates at the size of its checkpoints' spec."""
+@pytest.mark.parametrize("records", ["task_options", "before_2026_12_21"])
+def test_a_run_from_before_a_default_camera_change_resumes_and_evaluates(tmp_path, records):
+    """A task default can change after a run was trained (insertion-easy's camera went 64 -> 32).
+    Simulated: a run trained at 16 px whose records then lose the given ``image_size=16``, as if
+    16 had been the default. With the record of every task option (config.json and checkpoints,
+    since 2026-12-21) it resumes and evaluates at 16; a run from before the record at the size
+    of its checkpoints' observation spec."""
+    from vitas.envs.registry import recorded_options
+
     run = tmp_path / "run"
     base = ["--task", "insertion-easy", "--num-envs", "1", "--num-steps", "128",
             "--minibatch-size", "64", "--update-epochs", "1", "--eval-episodes", "0", "--no-progress"]
     p = _run(["train", *base, "--total-steps", "128", "--run-dir", str(run),
               "--env-options", "image_size=16", "max_episode_steps=20"])
     assert p.returncode == 0, p.stderr[-3000:]
-    # what an old run looks like: no image_size anywhere in its records
+    want = recorded_options("insertion-easy", image_size=16, max_episode_steps=20)
     cfg = json.loads((run / "config.json").read_text())
+    assert cfg["task_options"] == want
     cfg["env_options"] = ["max_episode_steps=20"]
+    if records != "task_options":
+        del cfg["task_options"]
     (run / "config.json").write_text(json.dumps(cfg))
     for ck in (run / "checkpoints").glob("*.json"):
         rec = json.loads(ck.read_text())
-        assert rec["meta"]["spec"]["rgb"][1] == 16
+        assert rec["meta"]["spec"]["rgb"][1] == 16 and rec["meta"]["task_options"] == want
         rec["meta"]["config"]["env_options"] = ["max_episode_steps=20"]
+        if records != "task_options":
+            del rec["meta"]["task_options"]
         ck.write_text(json.dumps(rec))
     p = _run(["train", "--resume", str(run), "--total-steps", "256", "--no-progress"])
     assert p.returncode == 0, p.stderr[-3000:]

@@ -48,6 +48,7 @@ import gymnasium as gym
 import numpy as np
 
 from vitas._gl import create_renderer, release_renderer
+from vitas.config import split_names
 from vitas.envs.options import check_common_options
 from vitas.envs.registry import register_task
 from vitas.envs.tactile import SENSOR_MODELS, PadConfig, TactileReader, add_pads
@@ -115,12 +116,7 @@ def _validate(options: dict[str, Any]) -> dict[str, Any]:
         )
     )
     shapes = o["peg_shapes"]
-    if isinstance(shapes, str):
-        shapes = (
-            PEG_SHAPES
-            if shapes == "all"
-            else tuple(s.strip() for s in shapes.split(",") if s.strip())
-        )
+    shapes = split_names(shapes, PEG_SHAPES)
     try:
         shapes = tuple(shapes)
     except TypeError:

@@ -50,7 +50,7 @@ import gymnasium as gym
 import numpy as np
 
 from vitas._gl import create_renderer, release_renderer
-from vitas.config import check, check_float
+from vitas.config import check, check_float, split_names
 from vitas.envs.insertion import _mat2quat, _quat_z
 from vitas.envs.options import check_common_options
 from vitas.envs.registry import register_task
@@ -226,9 +226,7 @@ def _add_holder(body, holder: str, kw: dict[str, Any], prefix: str = "") -> None
 
 def _names(key: str, value: Any, allowed: tuple[str, ...]) -> tuple[str, ...]:
     """ "all", "a,b" or a sequence of distinct names from ``allowed`` -> a tuple of names."""
-    v = value
-    if isinstance(v, str):
-        v = allowed if v == "all" else tuple(s.strip() for s in v.split(",") if s.strip())
+    v = split_names(value, allowed)
     ok = isinstance(v, (tuple, list)) and len(v) > 0
     ok = ok and all(isinstance(s, str) and s in allowed for s in v) and len(set(v)) == len(v)
     check(

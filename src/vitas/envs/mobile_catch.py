@@ -53,7 +53,7 @@ import gymnasium as gym
 import numpy as np
 
 from vitas._gl import create_renderer, release_renderer
-from vitas.config import check, check_int
+from vitas.config import check, check_int, split_names
 from vitas.envs import mobile_catch_scene as S
 from vitas.envs.options import check_common_options
 from vitas.envs.registry import register_task
@@ -92,9 +92,7 @@ DEFAULTS: dict[str, Any] = {
 
 
 def _objects(value: Any) -> tuple[str, ...]:
-    v = value
-    if isinstance(v, str):
-        v = S.OBJECT_SHAPES if v == "all" else tuple(x.strip() for x in v.split(",") if x.strip())
+    v = split_names(value, S.OBJECT_SHAPES)
     ok = isinstance(v, (tuple, list)) and len(v) > 0 and len(set(v)) == len(v)
     ok = ok and all(isinstance(x, str) and x in S.OBJECT_SHAPES for x in v)
     check(ok, "option objects", value,

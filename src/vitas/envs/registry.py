@@ -11,6 +11,7 @@ episode budget ``expert_max_steps``; ``vitas collect`` finds it here (``make_exp
 from __future__ import annotations
 
 import importlib
+import json
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -157,6 +158,13 @@ def resolve_options(task: str, **options: Any) -> dict[str, Any]:
             f"{', '.join(f'{k}={v!r}' for k, v in info.defaults.items())}"
         )
     return {**info.defaults, **options}
+
+
+def recorded_options(task: str, **options: Any) -> dict[str, Any]:
+    """``resolve_options`` as a run folder records it: the JSON form (tuples as lists), every
+    option of the task with its value, defaults included. A run that keeps this record is
+    rebuilt with the same task when a default changes later (``vitas.rl.config.pin_task_options``)."""
+    return json.loads(json.dumps(resolve_options(task, **options)))
 
 
 def make(task: str, **options: Any) -> gym.Env:

@@ -49,8 +49,8 @@ from typing import Any
 import torch
 
 from vitas.checkpoint import atomic_write_text
-from vitas.config import EXIT_INTERRUPTED, parse_kv, parse_value, run_command
-from vitas.envs.registry import task_info
+from vitas.config import EXIT_INTERRUPTED, format_value, parse_kv, parse_value, run_command
+from vitas.envs.registry import recorded_options, task_info
 from vitas.envs.vector import make_vector_env, task_env_fns
 from vitas.experiments.trial import (
     ERROR_FILE,
@@ -82,11 +82,6 @@ OWN_FLAGS = (
 # ---------------------------------------------------------------------------------------------
 # the grid
 # ---------------------------------------------------------------------------------------------
-def cli_value(v: Any) -> str:
-    """A value as ``vitas train --method-options k=<this>`` reads it back (``parse_value``)."""
-    return v if isinstance(v, str) else json.dumps(v)
-
-
 def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
     """``["lam=0.1,0.5", "mu=0.01"]`` -> ``{"lam": [0.1, 0.5], "mu": [0.01]}``."""
     grid: dict[str, list[Any]] = {}
@@ -137,9 +132,9 @@ class Sweep:
                 "--total-steps", str(self.total_steps), "--preset", self.preset,
                 "--max-train-minutes", "None", "--no-progress", *self.train_args]
         if mo:
-            argv += ["--method-options", *(f"{k}={cli_value(v)}" for k, v in mo.items())]
+            argv += ["--method-options", *(f"{k}={format_value(v)}" for k, v in mo.items())]
         if self.env_options:
-            argv += ["--env-options", *(f"{k}={cli_value(v)}" for k, v in self.env_options.items())]
+            argv += ["--env-options", *(f"{k}={format_value(v)}" for k, v in self.env_options.items())]
         return argv
 
     def train_argv(self, spec: RunSpec, threads: int) -> list[str]:
@@ -237,11 +232,30 @@ def load_record(root: Path) -> dict[str, Any] | None:
         raise ValueError(f"{path} is corrupt ({e}); delete it to start the record again") from e
 
 
+def task_options(sweep: Sweep) -> dict[str, dict[str, Any]]:
+    """Every task's options as its runs get them, defaults included ({task: options})."""
+    return {t: recorded_options(t, **sweep.env_options) for t in sweep.tasks}
+
+
 def check_record(sweep: Sweep) -> dict[str, Any] | None:
-    """The root's record; ValueError when its fixed settings differ from this sweep's."""
+    """The root's record; ValueError when its fixed settings differ from this sweep's, or when
+    a task's resolved options do (a task default changed since: pin it with --env-options)."""
     rec = load_record(sweep.root)
     if rec is not None:
-        diff = list(dict.fromkeys(_diff(rec.get("fixed", {}), sweep.fixed())))
+        old = rec.get("task_options") or {}  # absent in records written before 2026-12-21
+        fixed_old, fixed_new = dict(rec.get("fixed", {})), dict(sweep.fixed())
+        if old:  # the options the runs get are compared below, however they are spelled
+            fixed_old.pop("env_options", None)
+            fixed_new.pop("env_options", None)
+        diff = list(dict.fromkeys(_diff(fixed_old, fixed_new)))
+        for task, opts in task_options(sweep).items():
+            # an option added to the task since is not compared (its default is what ran)
+            for k, a in sorted((old.get(task) or {}).items()):
+                if k not in opts:
+                    diff.append(f"task option {task}.{k}={a!r} is recorded and no longer exists")
+                elif opts[k] != a:
+                    diff.append(f"task option {task}.{k}: recorded {a!r}, now {opts[k]!r} "
+                                f"(pass --env-options {k}={format_value(a)} to keep the grid)")
         if diff:
             raise ValueError(
                 f"root {sweep.root} holds a different grid ({'; '.join(diff)}); use another "
@@ -261,6 +275,7 @@ def write_record(sweep: Sweep, argv: Sequence[str]) -> None:
         rec = check_record(sweep) or {"format": 1, "tasks": [], "methods": [], "seeds": [],
                                       "grid": {}, "runs": [], "invocations": []}
         rec["fixed"] = sweep.fixed()
+        rec["task_options"] = {**(rec.get("task_options") or {}), **task_options(sweep)}
         rec["tasks"] = _union(rec["tasks"], sweep.tasks)
         rec["methods"] = _union(rec["methods"], sweep.methods)
         rec["seeds"] = _union(rec["seeds"], sweep.seeds)

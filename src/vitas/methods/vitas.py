@@ -39,7 +39,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from vitas.config import check, check_choice, check_float, check_int
+from vitas.config import check, check_choice, check_float, check_int, split_names
 from vitas.losses import multi_positive_nce, phase, soft_fusion_contrastive
 from vitas.methods.base import BatchInfo, Method, MethodEntry, MethodOutput
 from vitas.nets.cvae import CVAE, CVAE_SIZES
@@ -154,10 +154,7 @@ class ViTaSConfig:
                 )
             self.encoder = "shared"
         self.unified = self.encoder == "shared"
-        if isinstance(self.extra_cameras, str):  # key=value form: extra_cameras=rgb_wrist,rgb_side
-            names = self.extra_cameras.strip("[]").split(",")
-            self.extra_cameras = tuple(c.strip() for c in names if c.strip())
-        cams = self.extra_cameras
+        cams = split_names(self.extra_cameras)  # key=value form: extra_cameras=rgb_wrist,rgb_side
         check(isinstance(cams, (tuple, list)) and all(isinstance(c, str) and c for c in cams)
               and len(set(cams)) == len(cams) and "rgb" not in cams,
               "extra_cameras", cams, "distinct camera keys other than 'rgb' (e.g. rgb_wrist)")

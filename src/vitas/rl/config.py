@@ -19,7 +19,15 @@ import math
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
-from vitas.config import check_choice, config_from_dict, config_to_dict, parse_cli, parse_kv
+from vitas.config import (
+    check_choice,
+    config_from_dict,
+    config_to_dict,
+    format_value,
+    parse_cli,
+    parse_kv,
+)
+from vitas.envs.registry import recorded_options
 from vitas.methods.registry import preset_options, preset_train_options
 
 PRESET_NAMES = ("cpu", "paper")
@@ -261,6 +269,37 @@ def pin_image_size(config: dict[str, Any], spec: dict[str, Any] | None) -> dict[
     return {**config, "env_options": [*opts, f"image_size={int(rgb[1])}"]}
 
 
+def pin_task_options(
+    config: dict[str, Any], spec: dict[str, Any] | None = None,
+    recorded: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """A saved run config (``config.json``, a checkpoint's ``meta["config"]``) that rebuilds
+    the task the run was trained on, whatever the task's defaults are today.
+
+    ``recorded``: the run's every task option as trained (``vitas.envs.registry.
+    recorded_options``; kept in config.json and in each checkpoint since 2026-12-21), default
+    ``config["task_options"]``. Each recorded option that was not given and whose default has
+    changed since is added to ``env_options``; options given explicitly stay as they are, and
+    unchanged defaults are not repeated (so a run's env_options still say what was chosen).
+    Runs recorded before then have no record: their camera size is pinned from the
+    checkpoint's observation spec (``pin_image_size``), the one default that has changed.
+    The result has no ``task_options`` key (it is a run-folder record, not a TrainConfig field).
+    """
+    if recorded is None:
+        recorded = config.get("task_options")
+    config = {k: v for k, v in config.items() if k != "task_options"}
+    if not isinstance(recorded, dict):
+        return pin_image_size(config, spec)
+    given = parse_kv(config.get("env_options") or [], "env_options")
+    now = recorded_options(str(config["task"]))
+    missing = object()
+    pins = [f"{k}={format_value(v)}" for k, v in recorded.items()
+            if k not in given and now.get(k, missing) != v]
+    if not pins:
+        return config
+    return {**config, "env_options": [*(config.get("env_options") or []), *pins]}
+
+
 # The `paper` preset: the released ViTaS code's PPO (shared/notes/reference_implementations.md).
 _PAPER: dict[str, Any] = {
     "num_envs": 32,
@@ -353,7 +392,7 @@ class ResumeArgs:
 
     def apply(self, saved: dict[str, Any]) -> TrainConfig:
         """The run's saved config with these overrides (validated by TrainConfig)."""
-        d = {k: v for k, v in saved.items() if k != "method_kwargs"}
+        d = {k: v for k, v in saved.items() if k not in ("method_kwargs", "task_options")}
         for name in ("total_steps", "device", "eval_episodes"):
             if getattr(self, name) is not None:
                 d[name] = getattr(self, name)

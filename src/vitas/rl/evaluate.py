@@ -35,7 +35,7 @@ from vitas.device import pick_device
 from vitas.envs.vector import make_vector_env, task_env_fns
 from vitas.methods.base import Method
 from vitas.rl.agent import build_agent, make_obs_normalizer, obs_to_torch
-from vitas.rl.config import TrainConfig, pin_image_size
+from vitas.rl.config import TrainConfig, pin_task_options
 from vitas.rl.ppo import ActorCritic, ObsNormalizer, clip_action
 from vitas.runs import write_video
 from vitas.spec import ObsSpec
@@ -65,7 +65,9 @@ def load_agent(base: Path, device: torch.device) -> tuple[Method, ActorCritic, T
     ``meta["_obs_normalizer"]`` is the run's observation normaliser with its saved statistics.
     """
     tensors, meta = load_checkpoint(base, kind=CKPT_KIND)
-    cfg = TrainConfig.from_dict(pin_image_size(meta["config"], meta.get("spec")))
+    cfg = TrainConfig.from_dict(
+        pin_task_options(meta["config"], meta.get("spec"), meta.get("task_options"))
+    )
     spec = ObsSpec(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["spec"].items()})
     method, policy = build_agent(
         meta["method"], meta["method_kwargs"], spec, meta["action_dim"], cfg, device

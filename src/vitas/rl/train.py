@@ -51,10 +51,10 @@ from vitas.checkpoint import (
 )
 from vitas.config import run_command
 from vitas.device import fused_optimizer, pick_device
-from vitas.envs.registry import resolve_options
+from vitas.envs.registry import recorded_options, resolve_options
 from vitas.envs.vector import count_env_errors, make_vector_env, task_env_fns
 from vitas.rl.agent import build_agent, env_spec, make_obs_normalizer, obs_to_torch, seed_everything
-from vitas.rl.config import TrainConfig, parse_config, parse_resume, pin_image_size
+from vitas.rl.config import TrainConfig, parse_config, parse_resume, pin_task_options
 from vitas.rl.evaluate import evaluate_checkpoint
 from vitas.rl.ppo import (
     PPOHyper,
@@ -88,6 +88,8 @@ class Trainer:
         if cfg.torch_threads:
             torch.set_num_threads(cfg.torch_threads)
         seed_everything(cfg.seed)
+        # every task option as trained, defaults included (config.json and each checkpoint)
+        self.task_options = recorded_options(cfg.task, **cfg.env_kwargs)
         fns = task_env_fns(cfg.task, cfg.num_envs, cfg.seed, cfg.frame_stack, cfg.env_kwargs)
         self.envs = make_vector_env(fns, cfg.vector)
         try:
@@ -169,6 +171,7 @@ class Trainer:
             "method_kwargs": self.method_kwargs,
             "method_config": self.method.config_dict(),
             "spec": asdict(self.spec),
+            "task_options": self.task_options,
             "action_dim": self.action_dim,
             "counters": {
                 "global_step": self.global_step,
@@ -527,7 +530,10 @@ def _open_run(cfg: TrainConfig, trainer: Trainer, resume_dir: Path | None) -> Tr
             else default_run_dir(cfg.runs_root, cfg.task, cfg.method, cfg.seed)
         )
         return TrainingRun.create(
-            run_dir, {**cfg.to_dict(), "method_kwargs": trainer.method_kwargs}, **kw
+            run_dir,
+            {**cfg.to_dict(), "method_kwargs": trainer.method_kwargs,
+             "task_options": trainer.task_options},
+            **kw,
         )
     run = TrainingRun.open(resume_dir, **kw)
     run.resume(trainer.load_state)
@@ -648,7 +654,9 @@ def main(argv: list[str] | None = None) -> int:
         if any(a == "--resume" or a.startswith("--resume=") for a in argv):
             args = parse_resume(argv)
             folder = RunFolder.open(args.resume)
-            saved = pin_image_size(folder.read_config(), _newest_spec(folder.checkpoints_dir))
+            saved = folder.read_config()
+            spec = None if "task_options" in saved else _newest_spec(folder.checkpoints_dir)
+            saved = pin_task_options(saved, spec)
             cfg = args.apply(saved)
             return run_training(cfg, resume_dir=Path(args.resume))
         cfg = parse_config(argv)

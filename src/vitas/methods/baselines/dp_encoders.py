@@ -31,6 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from vitas.config import split_names
 from vitas.methods.base import BatchInfo, Method, MethodEntry, MethodOutput
 from vitas.methods.baselines._common import (
     build_config,
@@ -164,8 +165,7 @@ class DPEncoderConfig:
         check_choice("backbone", self.backbone, BACKBONES)
         check_choice("size", self.size, SIZES)
         check_positive("feature_dim", self.feature_dim, integer=True)
-        if isinstance(self.cameras, str):  # key=value form: cameras=rgb,rgb_wrist
-            self.cameras = tuple(c.strip() for c in self.cameras.strip("[]").split(",") if c.strip())
+        self.cameras = split_names(self.cameras)  # key=value form: cameras=rgb,rgb_wrist
         if not isinstance(self.cameras, (tuple, list)) or not all(isinstance(c, str) for c in self.cameras):
             raise ValueError(f"cameras={self.cameras!r} is invalid; allowed: a list of camera keys")
         self.cameras = tuple(self.cameras)
