@@ -104,9 +104,13 @@ EXPECTED_IDENTITY = {
 
 
 def test_every_task_has_a_gymnasium_id():
-    assert set(EXPECTED_IDENTITY) == set(venvs.list_tasks())
-    ids = {i for i in gym.registry if i.startswith("vitas/")}
-    assert ids == {f"vitas/{t}-v0" for t in venvs.list_tasks()}
+    # other test modules register a test-only task (tests/rl/_toys.py) in the same process
+    from tests.rl._toys import TOY_TASK
+
+    tasks = set(venvs.list_tasks()) - {TOY_TASK}
+    assert set(EXPECTED_IDENTITY) == tasks
+    ids = {i for i in gym.registry if i.startswith("vitas/")} - {f"vitas/{TOY_TASK}-v0"}
+    assert ids == {f"vitas/{t}-v0" for t in tasks}
 
 
 @pytest.mark.parametrize("task", sorted(EXPECTED_IDENTITY))
