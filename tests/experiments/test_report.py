@@ -181,6 +181,16 @@ def test_settings_that_differ_split_columns(tmp_path):
     assert s["columns"] == ["cnn total_steps=1024", "cnn total_steps=2048"]
 
 
+def test_the_task_options_record_does_not_split_columns(tmp_path):
+    # runs since 2026-12-21 record every task option (config.json "task_options"): it differs
+    # between tasks and is absent in older runs, and must not turn one method into two columns
+    write_run(tmp_path, "a/s1", "insertion-easy", "cnn", 1, 0.5)
+    write_run(tmp_path, "b/s1", "insertion-easy", "cnn", 2, 0.7, task_options={"image_size": 32})
+    write_run(tmp_path, "c/s1", "lift", "cnn", 1, 0.9, task_options={"image_size": 64})
+    s = build(tmp_path, tmp_path / "report", reps=100, plots=False)
+    assert s["column_settings"] == [] and s["columns"] == ["cnn"]
+
+
 def test_curves_png_and_svg_and_the_band(tmp_path):
     table_i_root(tmp_path)
     s = build(tmp_path, tmp_path / "report", reps=200)

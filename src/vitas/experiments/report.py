@@ -50,7 +50,9 @@ from vitas.experiments.trial import ERROR_FILE, NOT_FIXED
 
 SUCCESS, RETURN, STEP = "charts/success_rate", "charts/episodic_return", "step"
 MARKERS = ("config.json", "eval.json", "metrics.jsonl", ERROR_FILE)
-IGNORED = NOT_FIXED | {"method_kwargs", "run_dir", "eval_deterministic"}
+# task_options: every task option of the run (since 2026-12-21); tasks are rows, and the options
+# given (env_options) split rows, so the full record must not split columns
+IGNORED = NOT_FIXED | {"method_kwargs", "task_options", "run_dir", "eval_deterministic"}
 # column order: the paper's (Table I, then Table V), then the rest alphabetically
 METHOD_ORDER = ("vitas", "mvitac", "convitac", "m3l", "poe", "vtt", "concat", "cnn",
                 "vitas-no-tactile", "vitas-unified", "vitas-no-contrastive", "vitas-no-cvae",
