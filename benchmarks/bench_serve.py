@@ -2,6 +2,7 @@
 
   python benchmarks/bench_serve.py                         # 1000 requests per setting (figures: docs/benchmarks.md)
   python benchmarks/bench_serve.py --requests 200 --no-yardstick --out serve.json
+  python benchmarks/bench_serve.py --runtimes onnx --steps 16      # one setting
 
 The policy is the default Diffusion Policy (``DiffusionPolicyConfig()``, method ``vitas``,
 untrained: latency does not depend on the weights) for the real-robot shapes of the paper: one
@@ -64,10 +65,11 @@ def connect(port: int, proc: subprocess.Popen, timeout: float = 120.0) -> Policy
             time.sleep(0.2)
 
 
-def bench(bundle: Path, steps: int, args: argparse.Namespace) -> dict:
+def bench(bundle: Path, steps: int, runtime: str, args: argparse.Namespace) -> dict:
     port = free_port()
     cmd = [sys.executable, "-m", "vitas.cli", "serve", str(bundle), "--port", str(port),
-           "--num-inference-steps", str(steps), "--torch-threads", str(args.threads)]
+           "--num-inference-steps", str(steps), "--torch-threads", str(args.threads),
+           "--runtime", runtime]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         pc = connect(port, proc)
@@ -101,7 +103,7 @@ def bench(bundle: Path, steps: int, args: argparse.Namespace) -> dict:
         proc.wait(30)
     r = np.asarray(rtt)
     return {
-        "ddim_steps": steps, "requests": args.requests, "lost": lost,
+        "ddim_steps": steps, "runtime": runtime, "requests": args.requests, "lost": lost,
         "p50_ms": float(np.percentile(r, 50)), "p99_ms": float(np.percentile(r, 99)),
         "max_ms": float(r.max()), "mean_ms": float(r.mean()),
         "server_inference_p50_ms": float(np.percentile(inf, 50)),
@@ -114,6 +116,8 @@ def main() -> None:
     ap.add_argument("--requests", type=int, default=1000, help="timed requests per setting")
     ap.add_argument("--steps", default="16,8", help="DDIM steps, comma-separated")
     ap.add_argument("--threads", type=int, default=1, help="the server's torch threads")
+    ap.add_argument("--runtimes", default="onnx,trace",
+                    help="the server's sampler runtimes (vitas serve --runtime), comma-separated")
     ap.add_argument("--method", default="vitas", help="observation encoder (registered method)")
     ap.add_argument("--out", default="", help="also write the results as JSON to this file")
     add_machine_args(ap)
@@ -122,13 +126,13 @@ def main() -> None:
     machine = machine_line(yardstick=not args.no_yardstick, precision="fp32")  # bundles act in float32
     with tempfile.TemporaryDirectory() as tmp:
         bundle = make_bundle(Path(tmp), args.method)
-        rows = [bench(bundle, int(s), args) for s in args.steps.split(",")]
+        rows = [bench(bundle, int(s), rt, args) for s in args.steps.split(",") for rt in args.runtimes.split(",")]
     print(f"\nvitas serve round trip on 127.0.0.1, batch 1, {args.method}, 64x64 rgb + 2x16x16 tactile "
           f"+ 9-D proprio -> 8x7 chunk; server torch threads {args.threads}; {args.requests} requests\n")
-    print("| DDIM steps | p50 ms | p99 ms | max ms | server inference p50 ms | lost | load1 before / after |")
-    print("|---|---|---|---|---|---|---|")
+    print("| DDIM steps | runtime | p50 ms | p99 ms | max ms | server inference p50 ms | lost | load1 before / after |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['ddim_steps']} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | {r['max_ms']:.1f} | "
+        print(f"| {r['ddim_steps']} | {r['runtime']} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | {r['max_ms']:.1f} | "
               f"{r['server_inference_p50_ms']:.1f} | {r['lost']} | {r['load1_before']:.2f} / "
               f"{r['load1_after']:.2f} |")
     if args.out:

@@ -38,6 +38,7 @@ import json
 import os
 import shutil
 import tempfile
+import time
 from collections import deque
 from dataclasses import asdict
 from pathlib import Path
@@ -168,6 +169,19 @@ class BundlePolicy:
 
     def act(self, obs: dict[str, Any]) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def warm_up(self) -> float:
+        """One ``act`` on an all-zero observation, so that the first real request does not pay
+        for compiling the sampler's U-Net step (ONNX export or trace, ~0.5-1 s); then the state
+        of a fresh episode with the sampler's generator as it was. Returns the seconds taken."""
+        state = self.generator.get_state()
+        t0 = time.perf_counter()
+        try:
+            self.act(self.spec.example_observation())
+        finally:
+            self._hist.clear()
+            self.generator.set_state(state)
+        return time.perf_counter() - t0
 
 
 class DiffusionBundlePolicy(BundlePolicy):
@@ -392,11 +406,14 @@ def _load_tensors(folder: Path, record: dict[str, Any]) -> dict[str, torch.Tenso
 
 
 def load(bundle: str | Path, device: str | torch.device = "cpu", seed: int = 0,
-         inference: str | None = None, num_inference_steps: int | None = None) -> BundlePolicy:
+         inference: str | None = None, num_inference_steps: int | None = None,
+         runtime: str | None = None) -> BundlePolicy:
     """Load a bundle folder -> a policy with ``.spec``, ``.reset(seed)``, ``.act(obs)``.
 
     ``seed`` seeds the sampler (Diffusion Policy); ``inference`` / ``num_inference_steps``
-    override the bundled sampler settings (e.g. DDIM 8 steps). BundleError on a bad bundle.
+    override the bundled sampler settings (e.g. DDIM 8 steps); ``runtime`` picks what runs the
+    U-Net step (``vitas.il.policy.SAMPLER_RUNTIMES``, default "auto"; PPO bundles ignore it).
+    BundleError on a bad bundle.
     """
     folder = Path(bundle)
     record = read_bundle_record(folder)
@@ -446,7 +463,8 @@ def load(bundle: str | Path, device: str | torch.device = "cpu", seed: int = 0,
                               f"policy's ({policy.config.n_action_steps}, {policy.shapes.action_dim})")
         out: BundlePolicy = DiffusionBundlePolicy(record, policy.to(dev).eval(), dev, seed,
                                                   inference=inference,
-                                                  num_inference_steps=num_inference_steps)
+                                                  num_inference_steps=num_inference_steps,
+                                                  runtime=runtime)
     else:
         obs_norm = _obs_normalizer(record["normalizer"], where)
         out = PPOBundlePolicy(record, method.to(dev), actor.to(dev), obs_norm, obs_spec, dev, seed)

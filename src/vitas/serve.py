@@ -253,6 +253,9 @@ class ServeConfig:
     """DDIM denoising steps (default: the bundle's)"""
     device: str = "cpu"
     """torch device: cpu, cuda, cuda:N, mps"""
+    runtime: Literal["auto", "onnx", "trace", "eager"] = "auto"
+    """what runs the Diffusion Policy's U-Net step: ONNX Runtime (CPU; the fastest at batch 1),
+    a TorchScript trace, or eager PyTorch; auto = onnx on a CPU, else trace"""
     torch_threads: int = 1
     """torch CPU threads (batch-1 inference gains little from more; 0 = torch default)"""
 
@@ -274,7 +277,11 @@ def main(argv: list[str] | None = None) -> int:
         if cfg.torch_threads:
             torch.set_num_threads(cfg.torch_threads)
         pol = bundles.load(cfg.bundle, device=cfg.device, seed=cfg.seed, inference=cfg.inference,
-                           num_inference_steps=cfg.num_inference_steps)
+                           num_inference_steps=cfg.num_inference_steps, runtime=cfg.runtime)
+        secs = pol.warm_up()  # the first robot request must not pay for compiling the sampler
+        used = getattr(getattr(pol, "policy", None), "last_sampler_runtime", None)
+        print(f"{PROG}: {pol.kind} policy warmed up in {secs:.2f} s"
+              + (f" (sampler runtime: {used})" if used else ""), file=sys.stderr, flush=True)
         PolicyServer(pol, cfg.host, cfg.port, cfg.token).run()
         return 0
 

@@ -186,7 +186,7 @@ def test_random_shift_applies_in_training_only(monkeypatch):
 
 def test_ddim_eta_adds_the_schedulers_noise_and_the_config_sets_the_default():
     p = tiny("dp-cnn", ddim_eta=0.0).eval()
-    p.trace_sampler = False
+    p.sampler_runtime = "eager"
     obs = random_batch(2)["obs"]
     def run(**kw):
         return p.sample_trajectory(obs, generator=torch.Generator().manual_seed(3), **kw)
@@ -256,11 +256,12 @@ def test_the_loss_is_the_diffusion_loss_plus_the_methods_losses():
     assert info["losses/loss_diffusion"] == pytest.approx(float(diff.detach()))
 
 
+@pytest.mark.parametrize("runtime", ["onnx", "trace"])
 @pytest.mark.parametrize("sampler", ["ddim", "ddpm"])
 @pytest.mark.parametrize("b", [1, 3])
-def test_sampled_actions_equal_the_reference_sampler_on_the_same_weights(monkeypatch, sampler, b):
+def test_sampled_actions_equal_the_reference_sampler_on_the_same_weights(monkeypatch, sampler, b, runtime):
     """The sampler's speed paths (GEMM convolutions, every step's FiLM computed up front, the
-    traced U-Net step) give
+    U-Net step on ONNX Runtime or as a TorchScript trace) give
     the actions of the plain loop (native Conv1d, the U-Net conditioned step by step) for the
     same weights, observation and generator: within 1e-4 (actions in [-1, 1] before
     unnormalising; float32 summation order is the only difference)."""
@@ -268,8 +269,9 @@ def test_sampled_actions_equal_the_reference_sampler_on_the_same_weights(monkeyp
 
     p = tiny("vitas").eval()
     obs = random_batch(b)["obs"]
-    fast = p.sample_trajectory(obs, generator=torch.Generator().manual_seed(3), inference=sampler)
-    p.trace_sampler = False  # the eager step with the same speed-ups gives the same
+    fast = p.sample_trajectory(obs, generator=torch.Generator().manual_seed(3), inference=sampler,
+                               runtime=runtime)
+    p.sampler_runtime = "eager"  # the eager step with the same speed-ups gives the same
     eager = p.sample_trajectory(obs, generator=torch.Generator().manual_seed(3), inference=sampler)
     torch.testing.assert_close(fast, eager, atol=1e-5, rtol=0)
     with torch.no_grad(), monkeypatch.context() as mp:

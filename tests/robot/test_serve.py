@@ -23,6 +23,7 @@ from tests.robot.test_bundle import random_obs, tiny_policy
 from vitas import envs
 from vitas import policy as bundles
 from vitas.client import PolicyClient, ServerError, encode_array, encode_jpeg, pack
+from vitas.il import onnx_step
 from vitas.il.policy import PolicyShapes
 from vitas.serve import PolicyServer, check_bind
 from vitas.serve import main as serve_main
@@ -245,6 +246,24 @@ def test_the_vitas_serve_command(bundle_dir):
     err = proc.stderr.read().decode()
     assert proc.returncode == 130, err[-2000:]
     assert f"ws://127.0.0.1:{port}" in err and "interrupted" in err
+    assert "policy warmed up in" in err  # before the first robot request
+    assert f"(sampler runtime: {'onnx' if onnx_step.available() else 'trace'})" in err, err[-2000:]
+
+
+def test_warm_up_leaves_the_policy_as_loaded(bundle_dir):
+    """`vitas serve` warms the sampler up before serving: afterwards the policy acts exactly as
+    a freshly loaded one with the same seed (history cleared, sampler generator restored)."""
+    rng = np.random.default_rng(2)
+    warm, fresh = bundles.load(bundle_dir, seed=3), bundles.load(bundle_dir, seed=3)
+    frames = [random_obs(warm.spec, rng) for _ in range(3)]
+    assert warm.warm_up() > 0
+    for f in frames:
+        np.testing.assert_array_equal(warm.act(f), fresh.act(f))
+    eager = bundles.load(bundle_dir, seed=3, runtime="eager")  # the runtime: same actions
+    ref = bundles.load(bundle_dir, seed=3)
+    for f in frames:
+        np.testing.assert_allclose(eager.act(f), ref.act(f), atol=1e-4, rtol=0)
+    assert eager.policy.last_sampler_runtime == "eager"
 
 
 @pytest.mark.slow

@@ -39,12 +39,14 @@ from torch import Tensor, nn
 from vitas.checkpoint import load_checkpoint, load_module_state, unprefixed
 from vitas.config import NonFiniteLoss
 from vitas.device import fused_optimizer
+from vitas.il import onnx_step
 from vitas.il.unet import ConditionalUnet1D
 from vitas.methods.base import BatchInfo, Method
 from vitas.methods.registry import build_method, method_info
 from vitas.spec import ObsSpec
 
 INFERENCE = ("ddim", "ddpm")
+SAMPLER_RUNTIMES = ("auto", "onnx", "trace", "eager")
 CAMERAS = ("rgb", "rgb_wrist", "rgb_side")  # head, wrist, side: the cameras `vitas collect` records
 POLICY_KIND = "diffusion-policy"
 
@@ -342,9 +344,13 @@ class DiffusionPolicy(nn.Module):
             shapes.action_dim, feat, config.down_dims, config.kernel_size, config.n_groups,
             config.step_embed_dim,
         )
-        self.trace_sampler = True
-        """sample with a TorchScript trace of the U-Net step (``ConditionalUnet1D.traced_step``;
-        the same numbers, ~1.6-2x faster per batch-1 call on a CPU); False: eager"""
+        self.sampler_runtime = "auto"
+        """what runs the U-Net step while sampling (SAMPLER_RUNTIMES; the same numbers up to
+        float32 summation order): "onnx" ONNX Runtime (``vitas.il.onnx_step``, CPU only, ~1.7x
+        the trace at batch 1), "trace" a TorchScript trace (``ConditionalUnet1D.traced_step``,
+        ~1.6-2x eager), "eager"; "auto" = onnx on a CPU where ONNX Runtime imports, else trace"""
+        self.last_sampler_runtime: str | None = None
+        """the runtime the last sampling call used ("onnx", "trace", "eager"; None before one)"""
         self.noise_scheduler = DDPMScheduler(
             num_train_timesteps=config.num_train_timesteps, beta_schedule=config.beta_schedule,
             clip_sample=config.clip_sample, prediction_type="epsilon",
@@ -426,9 +432,11 @@ class DiffusionPolicy(nn.Module):
     def sample_trajectory(
         self, obs: dict[str, Tensor], generator: torch.Generator | None = None,
         inference: str | None = None, num_inference_steps: int | None = None,
-        ddim_eta: float | None = None,
+        ddim_eta: float | None = None, runtime: str | None = None,
     ) -> Tensor:
-        """Denoise a full action sequence [B, horizon, A] (unnormalised) for observations [B, To, ...]."""
+        """Denoise a full action sequence [B, horizon, A] (unnormalised) for observations [B, To, ...].
+
+        ``runtime``: what runs the U-Net step (SAMPLER_RUNTIMES; default ``self.sampler_runtime``)."""
         inference = inference or self.config.inference
         if inference not in INFERENCE:
             raise ValueError(f"inference={inference!r} is invalid; allowed: {INFERENCE}")
@@ -444,12 +452,37 @@ class DiffusionPolicy(nn.Module):
         x = torch.randn(
             (b, self.config.horizon, self.shapes.action_dim), generator=generator, device=cond.device
         )
-        films = self.unet.precompute_films(sched.timesteps, cond)  # all steps' FiLM at once
-        step = self.unet.traced_step(x, films[0]) if self.trace_sampler and films else None
-        for t, film in zip(sched.timesteps, films):
-            eps = step(x, *(v for pair in film for v in pair)) if step is not None else self.unet(x, t, films=film)
-            x = sched.step(eps, t, x, generator=generator, **step_kw).prev_sample
+        denoise = self._denoiser(x, sched.timesteps, cond, runtime)
+        for i, t in enumerate(sched.timesteps):
+            x = sched.step(denoise(x, i), t, x, generator=generator, **step_kw).prev_sample
         return self.normalizer.unnormalize("action", x)
+
+    def _denoiser(self, x: Tensor, timesteps: Tensor, cond: Tensor, runtime: str | None):
+        """``eps = denoise(x, i)``: the U-Net at the schedule's step i, on ``runtime``.
+
+        Every step's FiLM is computed up front (``precompute_packed_films``); the step runs on
+        ONNX Runtime, a TorchScript trace or eagerly (SAMPLER_RUNTIMES; "auto" = onnx where
+        possible, else trace; a failed onnx export or trace falls back with a warning).
+        """
+        runtime = runtime or self.sampler_runtime
+        if runtime not in SAMPLER_RUNTIMES:
+            raise ValueError(f"sampler runtime {runtime!r} is invalid; allowed: {SAMPLER_RUNTIMES}")
+        if runtime == "onnx" and (x.device.type != "cpu" or not onnx_step.available()):
+            raise ValueError("sampler runtime 'onnx' needs a CPU policy and onnxruntime + onnx "
+                             f"installed (device {x.device}, available: {onnx_step.available()})")
+        packed = self.unet.precompute_packed_films(timesteps, cond)  # [S, B, F]
+        if runtime in ("auto", "onnx") and len(packed):
+            step = onnx_step.onnx_step(self.unet, x, packed[0])
+            if step is not None:
+                self.last_sampler_runtime = "onnx"
+                return lambda x, i: step(x, packed[i])
+        films = [self.unet.unpack_films(row) for row in packed]
+        traced = self.unet.traced_step(x, films[0]) if runtime != "eager" and films else None
+        if traced is not None:
+            self.last_sampler_runtime = "trace"
+            return lambda x, i: traced(x, *(v for pair in films[i] for v in pair))
+        self.last_sampler_runtime = "eager"
+        return lambda x, i: self.unet(x, timesteps[i], films=films[i])
 
     @torch.no_grad()
     def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None, **kw: Any) -> Tensor:

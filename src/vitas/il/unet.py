@@ -64,6 +64,8 @@ class GemmConv1d(nn.Conv1d):
         (k,), (s,), (p,) = self.kernel_size, self.stride, self.padding
         if x.dim() != 3 or x.shape[1] != self.in_channels:
             raise ValueError(f"expected input [B, {self.in_channels}, L], got {tuple(x.shape)}")
+        if torch.onnx.is_in_onnx_export():  # ONNX Runtime's Conv is the fast one (vitas.il.onnx_step)
+            return F.conv1d(x, self.weight, self.bias, self.stride, self.padding)
         if p:
             x = F.pad(x, (p, p))
         cols = x.unfold(2, k, s)  # [B, Cin, Lout, k]
@@ -112,6 +114,18 @@ class _FilmStep(nn.Module):
 
     def forward(self, x: Tensor, *flat: Tensor) -> Tensor:
         return self.unet(x, 0, films=list(zip(flat[0::2], flat[1::2])))
+
+
+class _PackedFilmStep(nn.Module):
+    """``unet(x, films=unet.unpack_films(packed))``: one step's FiLMs as ONE input [B, F] (the
+    ONNX graph of ``vitas.il.onnx_step``; the split happens inside the graph)."""
+
+    def __init__(self, unet: ConditionalUnet1D) -> None:
+        super().__init__()
+        self.unet = unet
+
+    def forward(self, x: Tensor, packed: Tensor) -> Tensor:
+        return self.unet(x, 0, films=self.unet.unpack_films(packed))
 
 
 # traces per U-Net, outside the module (not in its state_dict, not deep-copied with it); a trace
@@ -207,27 +221,33 @@ class ConditionalUnet1D(nn.Module):
             cond = torch.cat([cond, global_cond], dim=-1)
         return cond
 
-    def precompute_films(self, timesteps: Tensor, global_cond: Tensor | None, batch: int = 1) -> list[list[tuple[Tensor, Tensor]]]:
-        """Every block's FiLM (scale, bias) for every step of a sampler's schedule, at once.
+    def precompute_packed_films(self, timesteps: Tensor, global_cond: Tensor | None, batch: int = 1) -> Tensor:
+        """Every block's FiLM (scale, bias) for every step of a sampler's schedule, packed.
 
-        timesteps [S], global_cond [B, G] (or None with G = 0; then B = ``batch``) -> S lists (one
-        per step, ``forward``'s ``films``) of (scale, bias) [B, Cout, 1] per block. One Linear per
-        block over all S x B rows instead of S batch-B ones: at batch 1 the U-Net is bound by
-        reading its weights, and the FiLM layers are ~a quarter of them. Equals computing them
-        step by step up to float32 summation order.
+        timesteps [S], global_cond [B, G] (or None with G = 0; then B = ``batch``) -> [S, B, F],
+        F = sum over blocks of 2 * Cout: row [i] is step i's (scale, bias) of every block, in
+        ``res_blocks`` order (``unpack_films`` splits one). One Linear per block over all S x B
+        rows instead of S batch-B ones: at batch 1 the U-Net is bound by reading its weights,
+        and the FiLM layers are ~a quarter of them. Equals computing them step by step up to
+        float32 summation order.
         """
         s = int(timesteps.numel())
         b = global_cond.shape[0] if global_cond is not None else batch
-        dev = timesteps.device
         rows = timesteps.reshape(-1, 1).expand(s, b).reshape(-1)  # [S*B]: step-major
         g = None if global_cond is None else global_cond.repeat(s, 1)  # [S*B, G]
-        cond = self.condition(rows, s * b, g, dev)
-        per_step: list[list[tuple[Tensor, Tensor]]] = [[] for _ in range(s)]
-        for blk in self.res_blocks():
-            sb = blk.film(cond).reshape(s, b, -1, 1)  # [S, B, 2*Cout, 1]
-            for i in range(s):
-                per_step[i].append(tuple(sb[i].chunk(2, dim=1)))
-        return per_step
+        cond = self.condition(rows, s * b, g, timesteps.device)
+        return torch.cat([blk.film(cond) for blk in self.res_blocks()], dim=-1).reshape(s, b, -1)
+
+    def unpack_films(self, packed: Tensor) -> list[tuple[Tensor, Tensor]]:
+        """One step's packed FiLMs [B, F] -> ``forward``'s ``films``: (scale, bias) [B, Cout, 1] per block."""
+        sizes = [2 * blk.block2[0].out_channels for blk in self.res_blocks()]
+        return [tuple(f.unsqueeze(-1).chunk(2, dim=1)) for f in packed.split(sizes, dim=-1)]
+
+    def precompute_films(self, timesteps: Tensor, global_cond: Tensor | None, batch: int = 1) -> list[list[tuple[Tensor, Tensor]]]:
+        """``precompute_packed_films`` unpacked: S lists (one per step, ``forward``'s ``films``)
+        of (scale, bias) [B, Cout, 1] per block."""
+        packed = self.precompute_packed_films(timesteps, global_cond, batch)
+        return [self.unpack_films(row) for row in packed]
 
     def traced_step(self, x: Tensor, film: list[tuple[Tensor, Tensor]]):
         """A TorchScript trace of ``forward(x, films=film)`` for x's shape, or None (eager).
