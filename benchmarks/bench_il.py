@@ -27,6 +27,7 @@ from _machine import add_machine_args, machine_line
 
 from vitas.il.policy import (
     CAMERAS,
+    SAMPLER_RUNTIMES,
     DiffusionPolicy,
     DiffusionPolicyConfig,
     PolicyShapes,
@@ -95,7 +96,7 @@ def bench(method: str, args: argparse.Namespace) -> dict:
         ("ddim8", {"inference": "ddim", "num_inference_steps": 8}, args.repeats),
         ("ddpm100", {"inference": "ddpm"}, max(3, args.repeats // 3)),
     ):
-        med, best = timed(lambda kw=kw: p.predict_action(ob, **kw), reps)
+        med, best = timed(lambda kw=kw: p.predict_action(ob, runtime=args.runtime, **kw), reps)
         lat[name], lat[name + "_min"] = 1e3 * med, 1e3 * best
     return {
         "method": method,
@@ -129,6 +130,8 @@ def main() -> None:
         "--preset", default="cpu", choices=("cpu", "paper"),
         help="the methods' preset options, as `vitas train-il --preset` (default cpu, as train-il)",
     )
+    ap.add_argument("--runtime", default="auto", choices=SAMPLER_RUNTIMES,
+                    help="what runs the sampler's U-Net step (DiffusionPolicy.sampler_runtime)")
     ap.add_argument("--out", default="", help="also write the markdown table to this file")
     add_machine_args(ap)
     args = ap.parse_args()
@@ -144,7 +147,8 @@ def main() -> None:
     head = (
         f"{machine['line']}\n\n"
         f"Device: {args.device} ({dev}), torch {torch.__version__}, {torch.get_num_threads()} threads; "
-        f"methods' {args.preset} preset, U-Net down_dims {DiffusionPolicyConfig().down_dims}; median (minimum) over "
+        f"methods' {args.preset} preset, U-Net down_dims {DiffusionPolicyConfig().down_dims}, sampler runtime "
+        f"{args.runtime}; median (minimum) over "
         f"{args.repeats} calls, batch 1.\n\n"
     )
     lines = [
