@@ -87,3 +87,21 @@ def test_range_ends_are_valid_and_values_come_back_plain():
     }
     assert [type(v) for v in hi.values()] == [int, float, bool, int]
     assert check_common_options(64, 1, True, 5)["noise"] == 1.0  # an int level is a number
+
+
+def test_pinned_options_are_the_recorded_values_whose_default_changed():
+    """A run's record (every option as trained) against today's defaults: only the options
+    that were not given and whose value differs are pinned, with the recorded value; a recorded
+    option the task no longer has is kept (building the task then fails with its name)."""
+    from vitas.envs.registry import make, pinned_options, recorded_options
+
+    now = recorded_options("insertion-easy")
+    assert pinned_options("insertion-easy", now) == {}
+    old = {**now, "image_size": 64, "noise": 0.05, "peg_shapes": list(now["peg_shapes"])}
+    assert pinned_options("insertion-easy", old) == {"image_size": 64, "noise": 0.05}
+    assert pinned_options("insertion-easy", old, given={"noise": 0.1}) == {"image_size": 64}
+    assert pinned_options("insertion-easy", old, given=["image_size", "noise"]) == {}
+    gone = {**now, "retired_option": 3}
+    assert pinned_options("insertion-easy", gone) == {"retired_option": 3}
+    with pytest.raises(ValueError, match="retired_option"):
+        make("insertion-easy", **pinned_options("insertion-easy", gone))

@@ -16,6 +16,7 @@ import pytest
 import torch
 
 from vitas.checkpoint import list_checkpoints, load_checkpoint
+from vitas.envs.registry import recorded_options
 from vitas.il import evaluate as il_eval
 from vitas.il import train as il_train
 from vitas.il.data import DemoWriter, open_demos
@@ -29,13 +30,13 @@ TINY_METHOD = {
 }
 
 
-def synthetic_demos(path, n_ep=3, t=14, size=16):
+def synthetic_demos(path, n_ep=3, t=14, size=16, **attrs):
     rng = np.random.default_rng(0)
     schema = {"rgb": ((size, size, 3), np.uint8), "rgb_wrist": ((size, size, 3), np.uint8),
               "rgb_side": ((size, size, 3), np.uint8), "tactile": ((6, 8, 8), np.float32),
               "proprio": ((9,), np.float32), "action": ((7,), np.float32)}
     w = DemoWriter(path, schema, attrs={"task": "stack", "tactile_channels": 3,
-                                        "env_options": {"image_size": size}})
+                                        "env_options": {"image_size": size}, **attrs})
     for i in range(n_ep):
         ep = {k: (rng.integers(0, 256, (t, *s)).astype(d) if d == np.uint8
                   else rng.uniform(-1, 1, (t, *s)).astype(d)) for k, (s, d) in schema.items()}
@@ -73,6 +74,39 @@ def test_resume_continues_exactly(tmp_path, torch_threads):
                         for r in ("a", "b"))
     assert steps_a == steps_b == [2, 4, 6, 8]  # nothing duplicated by the resume
     assert (tmp_path / "b" / "curve.png").is_file() and (tmp_path / "b" / "config.json").is_file()
+
+
+def test_eval_il_rebuilds_the_task_the_demos_were_recorded_with(tmp_path, torch_threads, monkeypatch):
+    """`vitas collect` records every task option (defaults included); train-il keeps the record
+    (given options on top) in its checkpoints, and eval-il pins each recorded option whose
+    default has changed since, so an old run is evaluated on the task it learned. Options given
+    to eval-il win; unchanged defaults are not repeated. Stores without a record: today's."""
+    torch_threads(1)
+    now = recorded_options("stack", image_size=16)
+    old = {**now, "camera": "frontview", "noise": 0.01}  # two defaults "changed" since
+    demos = synthetic_demos(tmp_path / "d.zarr", task_options=old)
+    run = tmp_path / "run"
+    _train(["--demos", str(demos), "--method", "dp-cnn", "--max-updates", "1", "--batch-size", "4",
+            "--torch-threads", "1", "--run-dir", str(run), "--env-options", "max_episode_steps=9",
+            *TINY, *TINY_METHOD["dp-cnn"]])
+    meta = load_checkpoint(list_checkpoints(run / "checkpoints")[-1])[1]
+    assert meta["task_options"] == {**old, "max_episode_steps": 9}
+    built = []
+
+    def fake_make(task, **opts):
+        built.append((task, opts))
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(il_eval.envs, "make", fake_make)
+    with pytest.raises(RuntimeError, match="stop here"):
+        il_eval.evaluate(list_checkpoints(run / "checkpoints")[-1], 1, env_options={"noise": 0.2})
+    assert built == [("stack", {"image_size": 16, "max_episode_steps": 9, "noise": 0.2,
+                                "camera": "frontview"})]
+    # a store from before the record: the options as they resolve at training time
+    plain = synthetic_demos(tmp_path / "p.zarr")
+    _train(["--demos", str(plain), "--method", "dp-cnn", "--max-updates", "1", "--batch-size", "4",
+            "--torch-threads", "1", "--run-dir", str(tmp_path / "run2"), *TINY, *TINY_METHOD["dp-cnn"]])
+    assert load_checkpoint(list_checkpoints(tmp_path / "run2" / "checkpoints")[-1])[1]["task_options"] == now
 
 
 @pytest.mark.parametrize("method", ["m3l", "dp-cnn"])

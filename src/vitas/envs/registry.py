@@ -167,6 +167,18 @@ def recorded_options(task: str, **options: Any) -> dict[str, Any]:
     return json.loads(json.dumps(resolve_options(task, **options)))
 
 
+def pinned_options(task: str, recorded: dict[str, Any], given: Any = ()) -> dict[str, Any]:
+    """The options that rebuild the task a run recorded (``recorded_options``), today: every
+    recorded option not in ``given`` (names chosen explicitly) whose value differs from the
+    task's default now, with its recorded value. Unchanged defaults are left out. A recorded
+    option the task no longer has is kept, so that building the task fails with its name
+    instead of silently running another task. Used by resume / eval / export of PPO runs
+    (``vitas.rl.config.pin_task_options``) and by ``vitas eval-il``."""
+    now = recorded_options(task)
+    missing = object()
+    return {k: v for k, v in recorded.items() if k not in given and now.get(k, missing) != v}
+
+
 def make(task: str, **options: Any) -> gym.Env:
     """Create one environment of ``task`` (no frame stacking; see ``vitas.envs.wrappers``)."""
     info = task_info(task)

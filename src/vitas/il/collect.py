@@ -31,6 +31,7 @@ from vitas import envs
 from vitas._gl import create_renderer, release_renderer
 from vitas.config import check, check_int, parse_cli, parse_kv, run_command
 from vitas.envs import EXPERT_MAX_STEPS, EXPERT_TASKS, make_expert  # task registry
+from vitas.envs.registry import recorded_options
 from vitas.il.data import DemoWriter, open_demos
 
 EXTRA_CAMERAS = {"rgb_wrist": "robot0_eye_in_hand", "rgb_side": "sideview"}
@@ -175,6 +176,9 @@ def collect(args: CollectConfig) -> dict[str, Any]:
                     schema = {k: (v.shape[1:], v.dtype) for k, v in ep.items()}
                     attrs = {
                         "task": args.task, "env_options": env_options,
+                        # every task option, defaults included: eval-il rebuilds this task even
+                        # after a default changes (vitas.envs.registry.pinned_options)
+                        "task_options": recorded_options(args.task, **env_options),
                         "cameras": {"rgb": _head_camera(env),
                                     **({} if rig is None else EXTRA_CAMERAS)},
                         "tactile_channels": int(getattr(env.unwrapped, "tactile_channels", 3)),

@@ -35,6 +35,7 @@ from vitas import envs
 from vitas.checkpoint import atomic_write_text, latest_checkpoint, read_checkpoint_meta
 from vitas.config import check_int, parse_cli, parse_kv, run_command
 from vitas.device import pick_device
+from vitas.envs.registry import pinned_options
 from vitas.il.collect import EXTRA_CAMERAS, CameraRig
 from vitas.il.policy import POLICY_KIND, DiffusionPolicy, load_policy
 from vitas.runs import write_video
@@ -145,6 +146,9 @@ def evaluate(
     if not task:
         raise ValueError(f"{checkpoint} records no task; pass --task")
     opts = {**meta.get("env_options", {}), **(env_options or {})}
+    if isinstance(meta.get("task_options"), dict) and task == meta.get("task"):
+        # the task as trained: recorded options whose default has changed since are pinned
+        opts = {**pinned_options(task, meta["task_options"], opts), **opts}
     steps_cap = int(opts.get("max_episode_steps", 300))
     env = envs.make(task, **opts)
     extra = {k: EXTRA_CAMERAS[k] for k in policy.obs_keys if k in EXTRA_CAMERAS}

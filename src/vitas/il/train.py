@@ -56,6 +56,7 @@ from vitas.config import (
     run_command,
 )
 from vitas.device import pick_device
+from vitas.envs.registry import list_tasks, recorded_options
 from vitas.il.data import IMAGE_KEYS, DemoSequenceDataset, epoch_order, open_demos
 from vitas.il.policy import (
     POLICY_KIND,
@@ -223,6 +224,14 @@ class ILTrainer:
         self.demo_attrs = buf.attrs
         self.task = cfg.task or buf.attrs.get("task", "")
         self.env_options = {**buf.attrs.get("env_options", {}), **cfg.env_kwargs}
+        # every task option as the demos were recorded, the given ones on top (stores from
+        # before 2026-12-21 have no record: then the options as they resolve now)
+        self.task_options: dict[str, Any] | None = None
+        if self.task in list_tasks():
+            now = recorded_options(self.task, **self.env_options)
+            record = buf.attrs.get("task_options")
+            self.task_options = ({**record, **{k: now[k] for k in cfg.env_kwargs if k in now}}
+                                 if isinstance(record, dict) else now)
         shapes = demo_shapes(buf)
         size = self.env_options.get("image_size", shapes.image_size)
         check(size == shapes.image_size, "env_options image_size", size,
@@ -296,6 +305,7 @@ class ILTrainer:
             "policy": self.policy.config_dict(), "train_config": self.cfg.to_dict(), "task": self.task,
             "method": self.cfg.method, "method_options": self.policy.config.method_options,
             "demos": str(self.cfg.demos), "env_options": self.env_options,
+            "task_options": self.task_options,
             "update": self.update, "ema_step": int(self.ema.optimization_step),
             "optim": opt_js, "rng": rng_js, "total_updates": self.total_updates,
         }

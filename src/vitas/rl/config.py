@@ -27,7 +27,7 @@ from vitas.config import (
     parse_cli,
     parse_kv,
 )
-from vitas.envs.registry import recorded_options
+from vitas.envs.registry import pinned_options
 from vitas.methods.registry import preset_options, preset_train_options
 
 PRESET_NAMES = ("cpu", "paper")
@@ -291,10 +291,7 @@ def pin_task_options(
     if not isinstance(recorded, dict):
         return pin_image_size(config, spec)
     given = parse_kv(config.get("env_options") or [], "env_options")
-    now = recorded_options(str(config["task"]))
-    missing = object()
-    pins = [f"{k}={format_value(v)}" for k, v in recorded.items()
-            if k not in given and now.get(k, missing) != v]
+    pins = [f"{k}={format_value(v)}" for k, v in pinned_options(str(config["task"]), recorded, given).items()]
     if not pins:
         return config
     return {**config, "env_options": [*(config.get("env_options") or []), *pins]}
