@@ -62,7 +62,7 @@ from vitas.checkpoint import (
 from vitas.client import ArraySpec, PolicySpec
 from vitas.il.policy import POLICY_KIND, DiffusionPolicy, load_policy, observation_keys
 from vitas.methods.base import Method
-from vitas.methods.registry import build_method
+from vitas.methods.registry import build_method, pinned_method_options
 from vitas.rl.config import TrainConfig, pin_task_options
 from vitas.rl.ppo import ActorCritic, ObsNormalizer
 from vitas.spec import ObsSpec
@@ -327,7 +327,9 @@ def export_bundle(run: str | Path, out: str | Path, checkpoint: str | Path | Non
         pin_task_options(meta["config"], meta.get("spec"), meta.get("task_options"))
     )
     spec = _obs_spec_from_json(meta["spec"], f"{base}.json")
-    method = build_method(meta["method"], spec, **meta["method_kwargs"])
+    kwargs = {**meta["method_kwargs"],  # + what a changed default would otherwise build differently
+              **pinned_method_options(meta["method"], spec, meta["method_kwargs"], meta.get("method_config"))}
+    method = build_method(meta["method"], spec, **kwargs)
     actor = ActorCritic(method.feature_dim, int(meta["action_dim"]), tuple(cfg.hidden_sizes),
                         float(cfg.log_std_init))
     load_module_state(method, unprefixed("method", tensors), f"method {meta['method']!r}")
@@ -336,7 +338,7 @@ def export_bundle(run: str | Path, out: str | Path, checkpoint: str | Path | Non
     obs_norm = _obs_normalizer(norm_state, f"{base}.json")
     source = {"run": str(run), "checkpoint": str(base), "step": meta["counters"]["global_step"],
               "task": cfg.task, "env_options": cfg.env_kwargs}
-    return save_ppo_bundle(method, actor, obs_norm, spec, meta["method_kwargs"], out, source)
+    return save_ppo_bundle(method, actor, obs_norm, spec, kwargs, out, source)
 
 
 def _obs_normalizer(state: Any, where: str) -> ObsNormalizer:

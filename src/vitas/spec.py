@@ -65,6 +65,11 @@ class ObsSpec:
         return 0 if self.tactile is None else self.tactile[1] // self.tactile_channels
 
     @classmethod
+    def from_json(cls, d: dict) -> ObsSpec:
+        """From ``asdict(spec)`` as a run folder stores it (JSON: shapes as lists)."""
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+
+    @classmethod
     def from_space(cls, space: gym.spaces.Dict, tactile_channels: int = 3) -> ObsSpec:
         """Build from a frame-stacked Dict observation space (keys rgb / tactile / proprio)."""
         if not isinstance(space, gym.spaces.Dict):

@@ -136,3 +136,28 @@ def test_register_an_outside_method_and_reject_bad_entries():
         method_info("nope")
     with pytest.raises(ValueError, match="family"):
         list_methods("nope")
+
+
+@pytest.mark.parametrize("name", list_methods())
+def test_a_recorded_method_config_pins_what_a_changed_default_would_change(name):
+    """Checkpoints record ``config_dict()``; resume / eval / export rebuild with
+    ``pinned_method_options``: nothing when today's build equals the record, and the recorded
+    value of each field that differs (as after a constructor default or a preset option changed),
+    which then rebuilds the recorded method."""
+    from vitas.methods.registry import pinned_method_options
+
+    opts = method_info(name).preset_options("cpu")
+    m = _build(name)
+    if m is None:
+        return
+    rec = json.loads(json.dumps(m.config_dict()))
+    assert pinned_method_options(name, GRIPPER, opts, rec) == {}
+    assert pinned_method_options(name, GRIPPER, opts, None) == {}
+    field = next((k for k, v in rec.items() if isinstance(v, float) and v > 0), None)
+    if field is None:
+        return
+    old = {**rec, field: rec[field] / 2}  # "trained" with another value of that field
+    pins = pinned_method_options(name, GRIPPER, opts, old)
+    assert pins == {field: rec[field] / 2}
+    rebuilt = build_method(name, GRIPPER, **{**opts, **pins})
+    assert json.loads(json.dumps(rebuilt.config_dict())) == old

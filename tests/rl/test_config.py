@@ -1,5 +1,7 @@
 """TrainConfig presets, validation and the `vitas train` bad-input paths (nothing written)."""
 
+import json
+
 import pytest
 
 from tests.rl import _toys
@@ -305,3 +307,24 @@ def test_format_value_reads_back_as_the_value():
         assert parse_value(format_value(v)) == v, v
     assert format_value("pad32") == "pad32" and format_value("5") == '"5"'
     assert format_value(("box",)) == '["box"]'
+
+
+def test_pin_method_options_keeps_the_method_a_run_recorded():
+    """The newest checkpoint's ``method_config`` against today's build of the saved config:
+    differing fields are appended to method_options; none without a record or spec."""
+    from dataclasses import asdict
+
+    from vitas.methods.registry import build_method
+    from vitas.rl.config import pin_method_options
+    from vitas.spec import ObsSpec
+
+    spec = ObsSpec(rgb=(2, 32, 32, 3), tactile=(2, 6, 32, 32), proprio=(2, 10))
+    saved = TrainConfig().to_dict()
+    cfg = TrainConfig.from_dict(saved)
+    rec = json.loads(json.dumps(build_method(cfg.method, spec, **cfg.method_kwargs).config_dict()))
+    js = json.loads(json.dumps(asdict(spec)))
+    assert pin_method_options(saved, js, rec) == saved  # nothing changed
+    assert pin_method_options(saved, None, {**rec, "tau": 0.3}) == saved  # no spec: as it is
+    pinned = pin_method_options({**saved, "method_options": ["k=5"]}, js, {**rec, "k": 5, "tau": 0.3})
+    assert pinned["method_options"] == ["k=5", "tau=0.3"]
+    assert TrainConfig.from_dict(pinned).method_kwargs["tau"] == 0.3

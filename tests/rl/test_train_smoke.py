@@ -119,10 +119,17 @@ def test_a_run_from_before_a_default_camera_change_resumes_and_evaluates(tmp_pat
         rec["meta"]["config"]["env_options"] = ["max_episode_steps=20"]
         if records != "task_options":
             del rec["meta"]["task_options"]
+        else:  # a method default changed too: the run was "trained" with tau 0.2 (default 0.1)
+            assert rec["meta"]["method_config"]["tau"] == 0.1
+            rec["meta"]["method_config"]["tau"] = 0.2
         ck.write_text(json.dumps(rec))
     p = _run(["train", "--resume", str(run), "--total-steps", "256", "--no-progress"])
     assert p.returncode == 0, p.stderr[-3000:]
     assert json.loads(p.stdout)["steps"] == 256
+    if records == "task_options":  # resumed with the recorded tau, and the new checkpoint says so
+        newest = json.loads(sorted((run / "checkpoints").glob("*.json"))[-1].read_text())["meta"]
+        assert newest["counters"]["global_step"] == 256 and newest["method_config"]["tau"] == 0.2
+        assert "tau=0.2" in newest["config"]["method_options"]
     p = _run(["eval", str(run), "--episodes", "1"])
     assert p.returncode == 0, p.stderr[-3000:]
     assert json.loads(p.stdout)["episodes"] == 1

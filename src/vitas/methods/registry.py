@@ -10,7 +10,9 @@ methods with ``register_method(MethodEntry(...))``.
 from __future__ import annotations
 
 import importlib
+import json
 import pkgutil
+from typing import Any
 
 import vitas.methods.baselines as _baselines
 import vitas.methods.vitas as _vitas_family
@@ -50,6 +52,22 @@ def method_info(name: str) -> MethodEntry:
     return _METHODS[name]
 
 
+def pinned_method_options(name: str, spec: ObsSpec, options: dict[str, Any],
+                          recorded: Any) -> dict[str, Any]:
+    """The options that rebuild method ``name`` as a run recorded it: every field of
+    ``recorded`` (the method's ``config_dict()`` when the run was trained, JSON form) whose value
+    differs when the method is built from ``options`` today, with the recorded value; {} when
+    none differs or there is no record. So a checkpoint keeps its method when a default changes
+    (a constructor default or a preset's option): resume, ``vitas eval`` and ``vitas export``
+    add these to the options they build with. A recorded field the method no longer has is
+    kept (building then fails with its name)."""
+    if not isinstance(recorded, dict):
+        return {}
+    now = json.loads(json.dumps(build_method(name, spec, **options).config_dict()))
+    missing = object()
+    return {k: v for k, v in recorded.items() if now.get(k, missing) != v}
+
+
 def preset_options(preset: str, name: str) -> dict[str, object]:
     """The options training preset ``preset`` gives method ``name`` ({} when it gives none)."""
     return method_info(name).preset_options(preset)
@@ -86,6 +104,6 @@ def _collect() -> None:
 _collect()
 
 __all__ = [
-    "build_method", "list_methods", "method_info", "preset_options", "register_method",
-    "unregister_method",
+    "build_method", "list_methods", "method_info", "pinned_method_options", "preset_options",
+    "register_method", "unregister_method",
 ]

@@ -28,7 +28,8 @@ from vitas.config import (
     parse_kv,
 )
 from vitas.envs.registry import pinned_options
-from vitas.methods.registry import preset_options, preset_train_options
+from vitas.methods.registry import pinned_method_options, preset_options, preset_train_options
+from vitas.spec import ObsSpec
 
 PRESET_NAMES = ("cpu", "paper")
 
@@ -295,6 +296,26 @@ def pin_task_options(
     if not pins:
         return config
     return {**config, "env_options": [*(config.get("env_options") or []), *pins]}
+
+
+def pin_method_options(config: dict[str, Any], spec: dict[str, Any] | None,
+                       recorded: Any) -> dict[str, Any]:
+    """A saved run config whose method builds as the run's checkpoints recorded it.
+
+    ``recorded``: the method's ``config_dict()`` as trained (a checkpoint's
+    ``meta["method_config"]``), ``spec`` its observation spec (``meta["spec"]``). Every field
+    that would build differently today (a changed constructor default or preset option) is
+    added to ``method_options`` with its recorded value (``pinned_method_options``); without a
+    record or a spec the config is returned as it is.
+    """
+    if not isinstance(recorded, dict) or not isinstance(spec, dict):
+        return config
+    cfg = TrainConfig.from_dict({k: v for k, v in config.items() if k not in ("method_kwargs", "task_options")})
+    pins = pinned_method_options(cfg.method, ObsSpec.from_json(spec), cfg.method_kwargs, recorded)
+    if not pins:
+        return config
+    given = list(config.get("method_options") or [])
+    return {**config, "method_options": [*given, *(f"{k}={format_value(v)}" for k, v in pins.items())]}
 
 
 # The `paper` preset: the released ViTaS code's PPO (shared/notes/reference_implementations.md).

@@ -54,7 +54,13 @@ from vitas.device import fused_optimizer, pick_device
 from vitas.envs.registry import recorded_options, resolve_options
 from vitas.envs.vector import count_env_errors, make_vector_env, task_env_fns
 from vitas.rl.agent import build_agent, env_spec, make_obs_normalizer, obs_to_torch, seed_everything
-from vitas.rl.config import TrainConfig, parse_config, parse_resume, pin_task_options
+from vitas.rl.config import (
+    TrainConfig,
+    parse_config,
+    parse_resume,
+    pin_method_options,
+    pin_task_options,
+)
 from vitas.rl.evaluate import evaluate_checkpoint
 from vitas.rl.ppo import (
     PPOHyper,
@@ -634,15 +640,15 @@ def run_training(cfg: TrainConfig, resume_dir: Path | None = None) -> int:
     return 0
 
 
-def _newest_spec(checkpoints: Path) -> dict[str, Any] | None:
-    """The observation spec recorded by the newest readable checkpoint (None without one; the
-    resume itself then reports which checkpoints it skipped and why)."""
+def _newest_meta(checkpoints: Path) -> dict[str, Any]:
+    """The meta of the newest readable checkpoint ({} without one; the resume itself then
+    reports which checkpoints it skipped and why)."""
     for base in reversed(list_checkpoints(checkpoints)):
         try:
-            return read_checkpoint_meta(base, kind=CKPT_KIND)["meta"].get("spec")
+            return read_checkpoint_meta(base, kind=CKPT_KIND)["meta"]
         except CheckpointError:
             continue
-    return None
+    return {}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -655,8 +661,9 @@ def main(argv: list[str] | None = None) -> int:
             args = parse_resume(argv)
             folder = RunFolder.open(args.resume)
             saved = folder.read_config()
-            spec = None if "task_options" in saved else _newest_spec(folder.checkpoints_dir)
-            saved = pin_task_options(saved, spec)
+            newest = _newest_meta(folder.checkpoints_dir)
+            saved = pin_task_options(saved, None if "task_options" in saved else newest.get("spec"))
+            saved = pin_method_options(saved, newest.get("spec"), newest.get("method_config"))
             cfg = args.apply(saved)
             return run_training(cfg, resume_dir=Path(args.resume))
         cfg = parse_config(argv)
