@@ -541,3 +541,20 @@ def test_update_step_refuses_a_non_finite_loss_before_changing_anything(monkeypa
         update_step(p, make_optimizer(p, 1e-3, 0.0), random_batch(), 5, grad_clip=1.0)
     for k, v in p.state_dict().items():
         assert torch.equal(v, before[k]), k
+
+
+def test_a_checkpointed_policy_keeps_its_method_when_a_default_changes():
+    """``config_dict`` records the method's every option; ``from_config_dict`` rebuilds a field
+    whose value would differ today (a changed default) with the recorded value."""
+    import json
+
+    p = tiny("vitas")
+    d = json.loads(json.dumps(p.config_dict()))
+    assert d["method_config"]["tau"] == p.method.config.tau == 0.1
+    same = DiffusionPolicy.from_config_dict(d)
+    assert same.config.method_options == p.config.method_options  # nothing pinned
+    d["method_config"]["tau"] = 0.25  # "trained" when the default was 0.25
+    old = DiffusionPolicy.from_config_dict(d)
+    assert old.method.config.tau == 0.25 and old.config.method_options["tau"] == 0.25
+    del d["method_config"]  # checkpoints from before the record: today's build
+    assert DiffusionPolicy.from_config_dict(d).method.config.tau == 0.1

@@ -42,7 +42,7 @@ from vitas.device import fused_optimizer
 from vitas.il import onnx_step
 from vitas.il.unet import ConditionalUnet1D
 from vitas.methods.base import BatchInfo, Method
-from vitas.methods.registry import build_method, method_info
+from vitas.methods.registry import build_method, method_config_pins, method_info
 from vitas.spec import ObsSpec
 
 INFERENCE = ("ddim", "ddpm")
@@ -493,8 +493,11 @@ class DiffusionPolicy(nn.Module):
 
     # -- persistence ------------------------------------------------------------------------
     def config_dict(self) -> dict[str, Any]:
-        """JSON-serialisable constructor arguments (stored in checkpoints)."""
-        return {"config": asdict(self.config), "shapes": asdict(self.shapes)}
+        """JSON-serialisable constructor arguments (stored in checkpoints and bundles), and the
+        method's every option as built (``method_config``: ``from_config_dict`` pins a field
+        whose default has changed since, ``vitas.methods.registry.pinned_method_options``)."""
+        return {"config": asdict(self.config), "shapes": asdict(self.shapes),
+                "method_config": self.method.config_dict()}
 
     @classmethod
     def from_config_dict(cls, d: dict[str, Any]) -> DiffusionPolicy:
@@ -510,7 +513,14 @@ class DiffusionPolicy(nn.Module):
         shp["cameras"] = tuple(shp.get("cameras", ()))
         if shp.get("tactile") is not None:
             shp["tactile"] = tuple(shp["tactile"])
-        return cls(DiffusionPolicyConfig(**cfg), PolicyShapes(**shp))
+        config, shapes = DiffusionPolicyConfig(**cfg), PolicyShapes(**shp)
+        policy = cls(config, shapes)
+        # absent in checkpoints from before 2026-12-21
+        pins = method_config_pins(policy.method, d.get("method_config"))
+        if pins:  # a method default changed since: rebuild the method as it was trained
+            config.method_options = {**config.method_options, **pins}
+            policy = cls(config, shapes)
+        return policy
 
 
 # ---------------------------------------------------------------------------------------------

@@ -63,7 +63,15 @@ def pinned_method_options(name: str, spec: ObsSpec, options: dict[str, Any],
     kept (building then fails with its name)."""
     if not isinstance(recorded, dict):
         return {}
-    now = json.loads(json.dumps(build_method(name, spec, **options).config_dict()))
+    return method_config_pins(build_method(name, spec, **options), recorded)
+
+
+def method_config_pins(method: Method, recorded: Any) -> dict[str, Any]:
+    """The fields of ``recorded`` (a ``config_dict()``, JSON form) that ``method`` as built has
+    with another value (or not at all), with the recorded values ({} without a record)."""
+    if not isinstance(recorded, dict):
+        return {}
+    now = json.loads(json.dumps(method.config_dict()))
     missing = object()
     return {k: v for k, v in recorded.items() if now.get(k, missing) != v}
 
@@ -104,6 +112,6 @@ def _collect() -> None:
 _collect()
 
 __all__ = [
-    "build_method", "list_methods", "method_info", "pinned_method_options", "preset_options",
-    "register_method", "unregister_method",
+    "build_method", "list_methods", "method_config_pins", "method_info", "pinned_method_options",
+    "preset_options", "register_method", "unregister_method",
 ]
