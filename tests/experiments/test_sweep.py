@@ -16,7 +16,14 @@ from pathlib import Path
 import pytest
 
 import vitas.experiments.sweep as sweep_module
-from vitas.experiments.sweep import check_record, main, parse_grid, parse_sweep, write_record
+from vitas.experiments.sweep import (
+    check_builds,
+    check_record,
+    main,
+    parse_grid,
+    parse_sweep,
+    write_record,
+)
 from vitas.experiments.trial import (
     ERROR_FILE,
     RunSpec,
@@ -154,6 +161,27 @@ def test_a_changed_task_default_is_caught_and_can_be_pinned(tmp_path, capsys):
     assert "env_options: recorded {}, now {'image_size': 64}" in capsys.readouterr().err
 
 
+def test_a_changed_method_default_is_caught(tmp_path, capsys):
+    """sweep.json records every method's options as built: when one would build differently
+    now (simulated: the record says tau 0.2 where ViTaS's default is 0.1) the sweep refuses
+    the root, since resumed runs would keep 0.2 and new runs start with 0.1."""
+    sweep, _ = parse_sweep(sweep_args(tmp_path, *TINY))
+    configs = check_builds(sweep)
+    assert configs["insertion-easy"]["vitas"]["tau"] == 0.1 and "tau" in configs["insertion-easy"]["cnn"]
+    write_record(sweep, ["first"], configs)
+    assert main(dry(sweep_args(tmp_path, *TINY))) == 0, capsys.readouterr().err  # the same grid
+    rec = json.loads((tmp_path / "sweep.json").read_text())
+    assert rec["method_configs"] == configs
+    rec["method_configs"]["insertion-easy"]["vitas"]["tau"] = 0.2
+    (tmp_path / "sweep.json").write_text(json.dumps(rec))
+    assert main(dry(sweep_args(tmp_path, *TINY))) == 2
+    err = capsys.readouterr().err
+    assert "a method default changed since" in err and "insertion-easy/vitas.tau: recorded 0.2, now 0.1" in err, err
+    del rec["method_configs"]  # records from before 2026-12-21: nothing to compare
+    (tmp_path / "sweep.json").write_text(json.dumps(rec))
+    assert main(dry(sweep_args(tmp_path, *TINY))) == 0, capsys.readouterr().err
+
+
 def test_a_root_holding_a_different_grid_is_an_error(tmp_path, capsys):
     sweep, _ = parse_sweep(sweep_args(tmp_path, *TINY))
     write_record(sweep, ["first"])
@@ -204,7 +232,7 @@ def test_classify_run_folders(tmp_path):
 
 def test_dry_run_prints_the_grid_and_what_would_happen_and_writes_nothing(tmp_path, capsys,
                                                                          monkeypatch):
-    monkeypatch.setattr(sweep_module, "check_builds", lambda sweep: None)  # tested above
+    monkeypatch.setattr(sweep_module, "check_builds", lambda sweep: {})  # tested above
     root = tmp_path / "root"
     fake_run(root, "insertion-easy/cnn/seed1", {"success_rate": 0.35, "step": 2048}, (0, 2048))
     fake_run(root, "insertion-easy/vitas/seed1", None, (0, 512))

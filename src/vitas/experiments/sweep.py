@@ -186,9 +186,12 @@ def check_sweep(sweep: Sweep) -> None:
                          "allowed: an integer >= 1")
 
 
-def check_builds(sweep: Sweep) -> None:
+def check_builds(sweep: Sweep) -> dict[str, dict[str, dict[str, Any]]]:
     """Build each (task, method, grid point) once as ``vitas train`` would (one environment per
-    task, the method on its observations): a bad option is a ValueError naming the run."""
+    task, the method on its observations): a bad option is a ValueError naming the run.
+    Returns every method's options as built ({task: {label: config_dict, JSON form}}), which
+    sweep.json records (``check_method_configs``)."""
+    configs: dict[str, dict[str, dict[str, Any]]] = {}
     specs: dict[tuple[str, int, str], Any] = {}
     for spec in [RunSpec(t, m, sweep.seeds[0], p) for t in sweep.tasks for m in sweep.methods
                  for p in sweep.points()]:
@@ -202,9 +205,31 @@ def check_builds(sweep: Sweep) -> None:
                     specs[key] = env_spec(envs)
                 finally:
                     envs.close()
-            build_agent(cfg.method, cfg.method_kwargs, *specs[key], cfg, torch.device("cpu"))
+            method, _ = build_agent(cfg.method, cfg.method_kwargs, *specs[key], cfg, torch.device("cpu"))
         except ValueError as e:
             raise ValueError(f"{spec.task}/{spec.label}: {e}") from e
+        configs.setdefault(spec.task, {})[spec.label] = json.loads(json.dumps(method.config_dict()))
+    return configs
+
+
+def check_method_configs(sweep: Sweep, configs: dict[str, dict[str, dict[str, Any]]]) -> None:
+    """ValueError when a method recorded in the root's sweep.json would build with other
+    options now (a constructor default or a preset option changed since): resumed runs would
+    keep the recorded value (``pinned_method_options``) while new runs took the new one, and the
+    grid would mix the two. Records from before 2026-12-21 hold no method configs."""
+    rec = load_record(sweep.root) or {}
+    old = rec.get("method_configs") or {}
+    diff = []
+    for task, labels in configs.items():
+        for label, now in labels.items():
+            for k, a in sorted((old.get(task, {}).get(label) or {}).items()):
+                if now.get(k, "<unset>") != a:
+                    diff.append(f"{task}/{label}.{k}: recorded {a!r}, now {now.get(k, '<unset>')!r}")
+    if diff:
+        raise ValueError(
+            f"root {sweep.root}: a method default changed since its runs were recorded "
+            f"({'; '.join(diff)}); its unfinished runs would resume with the recorded values and "
+            "new runs start with the new ones. Use another --root, or restore the default")
 
 
 def _diff(old: dict[str, Any], new: dict[str, Any], prefix: str = "") -> list[str]:
@@ -263,8 +288,10 @@ def check_record(sweep: Sweep) -> dict[str, Any] | None:
     return rec
 
 
-def write_record(sweep: Sweep, argv: Sequence[str]) -> None:
-    """Merge this sweep into ROOT/sweep.json (under a lock; ValueError on a different grid)."""
+def write_record(sweep: Sweep, argv: Sequence[str],
+                 method_configs: dict[str, dict[str, dict[str, Any]]] | None = None) -> None:
+    """Merge this sweep into ROOT/sweep.json (under a lock; ValueError on a different grid);
+    ``method_configs`` (``check_builds``) joins the record's."""
     lock = try_lock(sweep.root / HOUSE / "sweep.lock")
     for _ in range(100):
         if lock is not None:
@@ -276,6 +303,10 @@ def write_record(sweep: Sweep, argv: Sequence[str]) -> None:
                                       "grid": {}, "runs": [], "invocations": []}
         rec["fixed"] = sweep.fixed()
         rec["task_options"] = {**(rec.get("task_options") or {}), **task_options(sweep)}
+        if method_configs:
+            mc = rec.get("method_configs") or {}
+            rec["method_configs"] = {t: {**mc.get(t, {}), **method_configs.get(t, {})}
+                                     for t in _union(list(mc), list(method_configs))}
         rec["tasks"] = _union(rec["tasks"], sweep.tasks)
         rec["methods"] = _union(rec["methods"], sweep.methods)
         rec["seeds"] = _union(rec["seeds"], sweep.seeds)
@@ -398,12 +429,13 @@ def run_sweep(
     num_cpus: int | None = None,
     max_concurrent: int | None = None,
     say: Callable[[str], None] = print,
+    method_configs: dict[str, dict[str, dict[str, Any]]] | None = None,
 ) -> int:
     """Record the grid, run what is not finished on Ray Tune, print the summary; exit code."""
     runs = plan(sweep)
     for line in describe(sweep, runs):
         say(line)
-    write_record(sweep, argv)
+    write_record(sweep, argv, method_configs)
     todo = [(spec, st) for spec, st in runs if st.kind != "finished"]
     results: dict[str, dict[str, Any]] = {
         spec.rel: {"status": "skipped", "rel": spec.rel} for spec, st in runs
@@ -537,7 +569,8 @@ def main(argv: list[str] | None = None) -> int:
         sweep, a = parse_sweep(argv)
         check_sweep(sweep)
         check_record(sweep)
-        check_builds(sweep)
+        configs = check_builds(sweep)
+        check_method_configs(sweep, configs)
         if a.dry_run:
             for line in describe(sweep, plan(sweep)):
                 print(line)
@@ -545,7 +578,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         return run_sweep(sweep, argv, a.address, a.cpus_per_trial, a.gpus_per_trial,
                          a.num_cpus, a.max_concurrent,
-                         say=lambda s: print(s, flush=True))
+                         say=lambda s: print(s, flush=True), method_configs=configs)
 
     return run_command("vitas sweep", body,
                        resume_hint="rerun the same command: finished runs are skipped, "
