@@ -558,3 +558,29 @@ def test_a_checkpointed_policy_keeps_its_method_when_a_default_changes():
     assert old.method.config.tau == 0.25 and old.config.method_options["tau"] == 0.25
     del d["method_config"]  # checkpoints from before the record: today's build
     assert DiffusionPolicy.from_config_dict(d).method.config.tau == 0.1
+
+
+@pytest.mark.parametrize("clip", [True, False])
+@pytest.mark.parametrize("eta", [0.0, 1.0, 0.3])
+def test_the_fast_ddim_update_is_diffusers_step_bit_for_bit(clip, eta):
+    """``DDIMUpdate`` precomputes each step's coefficients; the result and the generator draws
+    equal diffusers' ``DDIMScheduler.step`` exactly (atol 0), for DDIM 16 and 5."""
+    from diffusers import DDIMScheduler
+
+    from vitas.il.policy import DDIMUpdate
+
+    p = tiny("dp-cnn", clip_sample=clip)
+    for n in (16, 5):
+        sched = DDIMScheduler.from_config(p.ddim_scheduler.config)
+        sched.set_timesteps(n)
+        fast = DDIMUpdate.for_scheduler(sched, eta)
+        g1, g2 = torch.Generator().manual_seed(7), torch.Generator().manual_seed(7)
+        x1 = x2 = torch.randn(2, 8, 3, generator=torch.Generator().manual_seed(1)) * 3
+        for i, t in enumerate(sched.timesteps):
+            eps = torch.randn(2, 8, 3, generator=torch.Generator().manual_seed(100 + i)) * 2
+            x1 = sched.step(eps, t, x1, eta=eta, generator=g1).prev_sample
+            x2 = fast.step(i, eps, x2, g2)
+            torch.testing.assert_close(x2, x1, atol=0, rtol=0)
+        assert torch.equal(g1.get_state(), g2.get_state())  # the same draws
+    p.ddim_scheduler.register_to_config(thresholding=True)  # not covered: diffusers' own step
+    assert DDIMUpdate.for_scheduler(p.ddim_scheduler, eta) is None

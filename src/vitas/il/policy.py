@@ -309,6 +309,47 @@ def observation_keys(method: Method, spec: ObsSpec) -> tuple[str, ...]:
     return keys
 
 
+class DDIMUpdate:
+    """diffusers' ``DDIMScheduler.step`` (epsilon prediction, eta, clip_sample; no thresholding)
+    with every step's coefficients computed once per chunk: the same float32 operations in the
+    same order, so the same numbers bit for bit (tests/il/test_policy.py), and the same
+    generator draws (one ``randn`` per step when eta > 0). At batch 1 the scheduler's step is
+    ~0.2 ms of Python per call; this is a few tensor operations."""
+
+    def __init__(self, sched: Any, eta: float) -> None:
+        cfg = sched.config
+        self.eta, self.clip = float(eta), (float(cfg.clip_sample_range) if cfg.clip_sample else None)
+        self.coef = []
+        for t in sched.timesteps:
+            prev = t - cfg.num_train_timesteps // sched.num_inference_steps
+            a = sched.alphas_cumprod[t]
+            a_prev = sched.alphas_cumprod[prev] if prev >= 0 else sched.final_alpha_cumprod
+            b = 1 - a
+            std = self.eta * sched._get_variance(t, prev) ** 0.5
+            self.coef.append((b ** 0.5, a ** 0.5, a_prev ** 0.5, (1 - a_prev - std ** 2) ** 0.5, std))
+
+    @classmethod
+    def for_scheduler(cls, sched: Any, eta: float) -> DDIMUpdate | None:
+        """The fast update for ``sched``, or None where it would not equal diffusers' step."""
+        cfg = sched.config
+        if cfg.prediction_type != "epsilon" or cfg.thresholding or not hasattr(sched, "final_alpha_cumprod"):
+            return None
+        return cls(sched, eta)
+
+    def step(self, i: int, eps: Tensor, x: Tensor, generator: torch.Generator | None) -> Tensor:
+        """x_{t_i} [B, T, A] and the predicted noise eps -> x at the schedule's next step."""
+        b_sqrt, a_sqrt, a_prev_sqrt, dir_coef, std = self.coef[i]
+        x0 = (x - b_sqrt * eps) / a_sqrt  # predicted x_0, DDIM Eq. 12
+        if self.clip is not None:
+            x0 = x0.clamp(-self.clip, self.clip)
+        out = a_prev_sqrt * x0 + dir_coef * eps
+        if self.eta > 0:
+            dev = generator.device if generator is not None else eps.device
+            noise = torch.randn(eps.shape, generator=generator, device=dev, dtype=eps.dtype).to(eps.device)
+            out = out + std * noise
+        return out
+
+
 class DiffusionPolicy(nn.Module):
     """Diffusion Policy: normaliser + a registered method (observation encoder, its own losses)
     + ConditionalUnet1D + DDPM/DDIM.
@@ -453,8 +494,12 @@ class DiffusionPolicy(nn.Module):
             (b, self.config.horizon, self.shapes.action_dim), generator=generator, device=cond.device
         )
         denoise = self._denoiser(x, sched.timesteps, cond, runtime)
+        fast = DDIMUpdate.for_scheduler(sched, eta) if inference == "ddim" else None
         for i, t in enumerate(sched.timesteps):
-            x = sched.step(denoise(x, i), t, x, generator=generator, **step_kw).prev_sample
+            if fast is not None:  # diffusers' DDIM step, bit for bit, without its per-call Python
+                x = fast.step(i, denoise(x, i), x, generator)
+            else:
+                x = sched.step(denoise(x, i), t, x, generator=generator, **step_kw).prev_sample
         return self.normalizer.unnormalize("action", x)
 
     def _denoiser(self, x: Tensor, timesteps: Tensor, cond: Tensor, runtime: str | None):
