@@ -494,13 +494,22 @@ class DiffusionPolicy(nn.Module):
             (b, self.config.horizon, self.shapes.action_dim), generator=generator, device=cond.device
         )
         denoise = self._denoiser(x, sched.timesteps, cond, runtime)
-        fast = DDIMUpdate.for_scheduler(sched, eta) if inference == "ddim" else None
+        fast = self._ddim_update(sched, eta) if inference == "ddim" else None
         for i, t in enumerate(sched.timesteps):
             if fast is not None:  # diffusers' DDIM step, bit for bit, without its per-call Python
                 x = fast.step(i, denoise(x, i), x, generator)
             else:
                 x = sched.step(denoise(x, i), t, x, generator=generator, **step_kw).prev_sample
         return self.normalizer.unnormalize("action", x)
+
+    def _ddim_update(self, sched: Any, eta: float) -> DDIMUpdate | None:
+        """``DDIMUpdate`` for the schedule ``sched`` is set to, cached per (steps, eta)."""
+        key = (tuple(int(t) for t in sched.timesteps), float(eta))
+        cache = self.__dict__.setdefault("_ddim_updates", {})
+        if key not in cache:
+            cache.clear()
+            cache[key] = DDIMUpdate.for_scheduler(sched, eta)
+        return cache[key]
 
     def _denoiser(self, x: Tensor, timesteps: Tensor, cond: Tensor, runtime: str | None):
         """``eps = denoise(x, i)``: the U-Net at the schedule's step i, on ``runtime``.
