@@ -62,7 +62,7 @@ from vitas.checkpoint import (
 from vitas.client import ArraySpec, PolicySpec
 from vitas.il.policy import POLICY_KIND, DiffusionPolicy, load_policy, observation_keys
 from vitas.methods.base import Method
-from vitas.methods.registry import build_method, pinned_method_options
+from vitas.methods.registry import build_method, method_config_pins
 from vitas.rl.config import TrainConfig, pin_task_options
 from vitas.rl.ppo import ActorCritic, ObsNormalizer
 from vitas.spec import ObsSpec
@@ -327,9 +327,12 @@ def export_bundle(run: str | Path, out: str | Path, checkpoint: str | Path | Non
         pin_task_options(meta["config"], meta.get("spec"), meta.get("task_options"))
     )
     spec = _obs_spec_from_json(meta["spec"], f"{base}.json")
-    kwargs = {**meta["method_kwargs"],  # + what a changed default would otherwise build differently
-              **pinned_method_options(meta["method"], spec, meta["method_kwargs"], meta.get("method_config"))}
+    kwargs = dict(meta["method_kwargs"])
     method = build_method(meta["method"], spec, **kwargs)
+    pins = method_config_pins(method, meta.get("method_config"))  # a default changed since
+    if pins:
+        kwargs.update(pins)
+        method = build_method(meta["method"], spec, **kwargs)
     actor = ActorCritic(method.feature_dim, int(meta["action_dim"]), tuple(cfg.hidden_sizes),
                         float(cfg.log_std_init))
     load_module_state(method, unprefixed("method", tensors), f"method {meta['method']!r}")

@@ -34,7 +34,7 @@ from vitas.config import check_int, parse_cli, run_command
 from vitas.device import pick_device
 from vitas.envs.vector import make_vector_env, task_env_fns
 from vitas.methods.base import Method
-from vitas.methods.registry import pinned_method_options
+from vitas.methods.registry import method_config_pins
 from vitas.rl.agent import build_agent, make_obs_normalizer, obs_to_torch
 from vitas.rl.config import TrainConfig, pin_task_options
 from vitas.rl.ppo import ActorCritic, ObsNormalizer, clip_action
@@ -70,9 +70,11 @@ def load_agent(base: Path, device: torch.device) -> tuple[Method, ActorCritic, T
         pin_task_options(meta["config"], meta.get("spec"), meta.get("task_options"))
     )
     spec = ObsSpec.from_json(meta["spec"])
-    kwargs = {**meta["method_kwargs"],  # + what a changed default would otherwise build differently
-              **pinned_method_options(meta["method"], spec, meta["method_kwargs"], meta.get("method_config"))}
-    method, policy = build_agent(meta["method"], kwargs, spec, meta["action_dim"], cfg, device)
+    method, policy = build_agent(meta["method"], meta["method_kwargs"], spec, meta["action_dim"], cfg, device)
+    pins = method_config_pins(method, meta.get("method_config"))  # a default changed since
+    if pins:
+        method, policy = build_agent(meta["method"], {**meta["method_kwargs"], **pins}, spec,
+                                     meta["action_dim"], cfg, device)
     meta["_obs_normalizer"] = make_obs_normalizer(cfg, spec)
     if "obs_normalizer" in meta:
         meta["_obs_normalizer"].load_state_dict(meta["obs_normalizer"])
