@@ -12,16 +12,17 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
-import toy_plugin  # noqa: E402  (registers "toy-push" and "toy-pool" ...)
+import toy_plugin
 
 toy_plugin.unregister()  # ... for the tests of this file only (fixture below)
 
-from vitas import envs  # noqa: E402
-from vitas.il import collect as il_collect  # noqa: E402
-from vitas.il import evaluate as il_eval  # noqa: E402
-from vitas.il import train as il_train  # noqa: E402
-from vitas.methods.registry import list_methods, method_info  # noqa: E402
-from vitas.rl import train as rl_train  # noqa: E402
+from vitas import envs
+from vitas.il import collect as il_collect
+from vitas.il import evaluate as il_eval
+from vitas.il import train as il_train
+from vitas.methods.registry import list_methods, method_info
+from vitas.rl import train as rl_train
+
 
 @pytest.fixture(autouse=True)
 def _plugin():

@@ -7,11 +7,10 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco
 
+import gymnasium_robotics  # noqa: F401  (a hard dependency: a broken install fails here)
 import mujoco
 import numpy as np
 import pytest
-
-import gymnasium_robotics  # noqa: F401  (a hard dependency: a broken install fails here)
 
 import vitas.envs as venvs
 from vitas.envs import hand

@@ -13,9 +13,9 @@ from vitas.envs.insertion import PEG_SHAPES, SUCCESS_DIST, scripted_action
 
 
 def _run_scripted(env, seed: int, max_steps: int = 150):
-    obs, info = env.reset(seed=seed)
+    _obs, info = env.reset(seed=seed)
     for t in range(max_steps):
-        obs, reward, term, trunc, info = env.step(scripted_action(env))
+        _obs, reward, term, trunc, info = env.step(scripted_action(env))
         if term or trunc:
             return term, info, reward, t + 1
     return False, info, reward, max_steps
@@ -26,7 +26,7 @@ def test_scripted_controller_solves_insertion():
     try:
         wins, shapes = 0, set()
         for seed in range(5):
-            term, info, reward, steps = _run_scripted(env, seed)
+            term, info, reward, _steps = _run_scripted(env, seed)
             shapes.add(info["peg_shape"])
             if term:
                 # success flag == dist below 4 mm, the episode ends, bonus paid
@@ -42,10 +42,10 @@ def test_scripted_controller_solves_insertion():
 def test_no_success_without_insertion():
     env = E.make("insertion-classic", render_camera=False)
     try:
-        obs, info = env.reset(seed=0)
+        _obs, info = env.reset(seed=0)
         assert info["is_success"] is False
         for _ in range(10):  # hover: peg stays ~5 cm above the holder
-            obs, reward, term, trunc, info = env.step(np.zeros(3, np.float32))
+            _obs, reward, term, _trunc, info = env.step(np.zeros(3, np.float32))
         assert not term and info["is_success"] is False
         assert info["dist"] > 0.05
         assert reward == pytest.approx(-np.log(100 * info["dist"] + 1), rel=1e-6)

@@ -253,11 +253,11 @@ def test_pressure_unit_known_value():
 
 def test_reference_value_is_a_firm_grasp_in_each_unit():
     """reference_value = the reading of a taxel at PRESSURE_REF: pad32 symlog(PRESSURE_REF x area)."""
-    model, data, pads = _scene()
+    model, _data, pads = _scene()
     hx, hy = pads[0].half_size
     assert TactileReader(model, pads).reference_value == pytest.approx(
         float(np.log1p(PRESSURE_REF * 4 * hx * hy / 1024)), rel=1e-6)
-    model, data, pads = _scene(sensor_model="real16")
+    model, _data, pads = _scene(sensor_model="real16")
     assert TactileReader(model, pads).reference_value == 1.0
 
 
@@ -328,15 +328,15 @@ def test_real16_normalisation_known_answer():
 @pytest.mark.parametrize(
     "kwargs, word",
     [
-        (dict(sensor_model="foo"), "sensor_model"),
-        (dict(half_size=(0.0, 0.01)), "half_size"),
-        (dict(resolution=(1, 32)), "resolution"),
-        (dict(quat=(0, 0, 0, 0)), "quat"),
-        (dict(name="a b"), "name"),
+        ({"sensor_model": "foo"}, "sensor_model"),
+        ({"half_size": (0.0, 0.01)}, "half_size"),
+        ({"resolution": (1, 32)}, "resolution"),
+        ({"quat": (0, 0, 0, 0)}, "quat"),
+        ({"name": "a b"}, "name"),
     ],
 )
 def test_padconfig_validation(kwargs, word):
-    base = dict(name="p", body="b")
+    base = {"name": "p", "body": "b"}
     base.update(kwargs)
     with pytest.raises(ValueError, match=word):
         PadConfig(**base)

@@ -208,7 +208,7 @@ def test_make_env_insertion_and_vector_thunks():
     thunk = pickle.loads(pickle.dumps(thunk))
     vec = gym.vector.SyncVectorEnv([thunk, thunk])
     try:
-        obs, info = vec.reset(seed=[1, 2])
+        obs, _info = vec.reset(seed=[1, 2])
         assert obs["tactile"].shape == (2, 2, 6, 32, 32)
         obs, *_ = vec.step(np.zeros((2, 3), np.float32))
         assert obs["proprio"].shape == (2, 2, 4)

@@ -21,8 +21,8 @@ MIN_SUCCESS = 5
 
 def success_count(task: str) -> int:
     from vitas import envs
-    from vitas.il.collect import run_expert_episode
     from vitas.envs import EXPERT_MAX_STEPS, make_expert
+    from vitas.il.collect import run_expert_episode
 
     env = envs.make(task, render_camera=False, max_episode_steps=EXPERT_MAX_STEPS[task])
     expert = make_expert(task)

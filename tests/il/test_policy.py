@@ -23,7 +23,9 @@ from vitas.il.policy import (
 )
 from vitas.methods.base import BatchInfo
 
-TINY_VITAS = dict(encoder_size="small", cvae_size="small", embed_dim=16, latent_dim=8, k=2)
+TINY_VITAS = {
+    "encoder_size": "small", "cvae_size": "small", "embed_dim": 16, "latent_dim": 8, "k": 2
+}
 TINY_OPTIONS = {"vitas": TINY_VITAS, "dp-cnn": {"feature_dim": 8}, "dp-transformer": {"feature_dim": 8}}
 SHAPES = PolicyShapes(action_dim=3, image_size=16, tactile=(6, 8, 8), proprio_dim=4,
                       cameras=("rgb_wrist", "rgb_side"))

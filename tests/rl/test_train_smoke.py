@@ -127,7 +127,7 @@ def test_a_run_from_before_a_default_camera_change_resumes_and_evaluates(tmp_pat
     assert p.returncode == 0, p.stderr[-3000:]
     assert json.loads(p.stdout)["steps"] == 256
     if records == "task_options":  # resumed with the recorded tau, and the new checkpoint says so
-        newest = json.loads(sorted((run / "checkpoints").glob("*.json"))[-1].read_text())["meta"]
+        newest = json.loads(max((run / "checkpoints").glob("*.json")).read_text())["meta"]
         assert newest["counters"]["global_step"] == 256 and newest["method_config"]["tau"] == 0.2
         assert "tau=0.2" in newest["config"]["method_options"]
     p = _run(["eval", str(run), "--episodes", "1"])

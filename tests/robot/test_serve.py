@@ -225,7 +225,7 @@ def test_the_vitas_serve_command(bundle_dir):
                             env={**os.environ, "OMP_NUM_THREADS": "1"},
                             # a shell's background job inherits SIGINT ignored, and Python then
                             # never turns Ctrl-C into KeyboardInterrupt: give the server the default
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # noqa: PLW1509
     try:
         while True:  # no time limit: a slow machine only waits longer; a crash ends the loop
             try:

@@ -18,12 +18,12 @@ from typing import Any
 import gymnasium as gym
 
 # Task families register themselves on import (each keeps its simulator import lazy).
-import vitas.envs.block_spin  # noqa: F401
+import vitas.envs.block_spin
 import vitas.envs.hand
 import vitas.envs.insertion
 import vitas.envs.insertion_m3l
 import vitas.envs.mobile_catch
-import vitas.envs.robosuite  # noqa: F401
+import vitas.envs.robosuite
 from vitas.envs.registry import (
     EXPERT_MAX_STEPS,
     EXPERT_TASKS,
@@ -44,11 +44,11 @@ def import_simulators() -> dict[str, str]:
     """Import every simulator the task families use, without their import-time chatter
     (robosuite's macro-file / robosuite_models / mink warnings, Gymnasium-Robotics' Adroit
     notice); returns their versions. The set-up runs it to check the installation."""
-    import mujoco  # noqa: PLC0415 - the simulators load only when asked for (cheap vitas.envs)
+    import mujoco
 
     robosuite = vitas.envs.robosuite.patches._import_robosuite()
     vitas.envs.hand._import_gymnasium_robotics()
-    import gymnasium_robotics  # noqa: PLC0415
+    import gymnasium_robotics
 
     return {"mujoco": mujoco.__version__, "robosuite": robosuite.__version__,
             "gymnasium_robotics": gymnasium_robotics.__version__}
@@ -86,9 +86,9 @@ __all__ = [
     "EXPERT_TASKS",
     "TaskInfo",
     "expert_tasks",
+    "import_simulators",
     "list_tasks",
     "make",
-    "import_simulators",
     "make_env",
     "make_expert",
     "register_task",

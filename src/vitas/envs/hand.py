@@ -229,7 +229,7 @@ class HandTaskConfig:
         )
         _check_number("target_angle", self.target_angle, -math.pi, math.pi)
         if not isinstance(self.random_target, bool):
-            raise ValueError(  # noqa: TRY004
+            raise ValueError(
                 f"random_target={self.random_target!r} is invalid: must be True or False"
             )
         _check_number("angle_range", self.angle_range, 0.1, math.pi)

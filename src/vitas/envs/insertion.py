@@ -42,7 +42,7 @@ geoms and sites hidden); tactile
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -145,7 +145,10 @@ def _validate(options: dict[str, Any]) -> dict[str, Any]:
 class InsertionEnv(gym.Env):
     """Peg insertion with two tactile finger pads (see the module docstring for the definition)."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": int(1 / (TIMESTEP * FRAME_SKIP))}
+    metadata: ClassVar[dict[str, Any]] = {
+        "render_modes": ["rgb_array"],
+        "render_fps": int(1 / (TIMESTEP * FRAME_SKIP)),
+    }
 
     def __init__(
         self,
@@ -356,13 +359,13 @@ class InsertionEnv(gym.Env):
             p = w.add_body(name=f"peg_{shape}", pos=PARK + [0.1 * k, 0, 0], gravcomp=1.0)
             p.add_freejoint(name=f"peg_{shape}_free")
             hx, hy = _PEG_HALF[shape]
-            kw = dict(
-                rgba=colours[shape],
-                contype=_SOLID,
-                conaffinity=_ALL,
-                condim=4,
-                friction=[1.0, 0.01, 0.0001],
-            )
+            kw = {
+                "rgba": colours[shape],
+                "contype": _SOLID,
+                "conaffinity": _ALL,
+                "condim": 4,
+                "friction": [1.0, 0.01, 0.0001],
+            }
             m_each = PEG_MASS
             if shape in ("box", "rect"):
                 p.add_geom(type=G.mjGEOM_BOX, size=[hx, hy, hl], mass=m_each, **kw)
@@ -394,9 +397,12 @@ class InsertionEnv(gym.Env):
                     )
             # holder (mocap body: static, moved at reset)
             h = w.add_body(name=f"holder_{shape}", pos=PARK + [0.1 * k, 0.3, -0.5], mocap=True)
-            wall_kw = dict(
-                type=G.mjGEOM_BOX, rgba=[0.25, 0.4, 0.8, 1], contype=_WALL, conaffinity=_WALL
-            )
+            wall_kw = {
+                "type": G.mjGEOM_BOX,
+                "rgba": [0.25, 0.4, 0.8, 1],
+                "contype": _WALL,
+                "conaffinity": _WALL,
+            }
             hz = HOLE_DEPTH / 2
             c = self.clearance
             if shape in ("box", "rect"):

@@ -42,8 +42,13 @@ class TrainConfig:
     """
 
     REMOVED_FIELDS: ClassVar[dict[str, tuple[Any, str]]] = {
-        "encoder_epochs": (0, "the heads-only PPO epochs, taken out on 2026-12-20 after they stayed "
-                              "on the plateau; 0 meant every epoch runs the method"),
+        "encoder_epochs": (
+            0,
+            (
+                "the heads-only PPO epochs, taken out on 2026-12-20 after they stayed "
+                "on the plateau; 0 meant every epoch runs the method"
+            ),
+        ),
     }
 
     # --- what to train ---------------------------------------------------------------------

@@ -184,7 +184,7 @@ def import_lerobot(root: str | Path, out: str | Path) -> dict[str, Any]:
                 if (c, fi) not in cache:
                     cache[(c, fi)] = read_video(root / info["video_path"].format(
                         video_key=name, chunk_index=c, file_index=fi))
-                s = int(round(float(eps[f"videos/{name}/from_timestamp"][i]) * fps))
+                s = round(float(eps[f"videos/{name}/from_timestamp"][i]) * fps)
                 frames.append(cache[(c, fi)][s : s + int(eps["length"][i])])
             arrays[k] = np.concatenate(frames)
         else:

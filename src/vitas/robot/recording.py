@@ -126,7 +126,7 @@ def write_video(f: Path, frames: np.ndarray, fps: float) -> None:
     """Write uint8 [N, H, W, 3] RGB frames as MPEG-4 part 2 (fourcc mp4v) in an .mp4 file."""
     import cv2
 
-    n, h, w, _ = frames.shape
+    _n, h, w, _ = frames.shape
     vw = cv2.VideoWriter(str(f), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
     if not vw.isOpened():
         raise RuntimeError(f"OpenCV cannot write {f}")

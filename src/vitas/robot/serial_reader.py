@@ -29,6 +29,7 @@ import time
 import tty
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Self
 
 import numpy as np
 
@@ -168,7 +169,7 @@ class TactileSerialReader:
     def close(self) -> None:
         os.close(self.fd)
 
-    def __enter__(self) -> TactileSerialReader:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
