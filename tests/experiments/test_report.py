@@ -229,3 +229,39 @@ def test_a_folder_without_runs_and_a_missing_folder(tmp_path, capsys):
     assert s["runs"] == [] and s["columns"] == []
     assert main([str(tmp_path / "nope")]) == 2
     assert "is not a folder" in capsys.readouterr().err
+
+
+def test_learning_speed_table_known_areas_and_first_steps(tmp_path):
+    """Mean training success = trapezoid area / step range; first step at >= 80%; n = 1 cells
+    have no std; a run without a curve has no learning speed (its cell is '–')."""
+    # steps 1000, 2000, 3000, 4000
+    write_run(tmp_path, "a/vitas/seed1", "door", "vitas", 1, 1.0, total=4000,
+              curve=(0.0, 0.4, 0.8, 1.0))  # (0.2 + 0.6 + 0.9) * 1000 / 3000 = 0.5667, at 3000
+    write_run(tmp_path, "a/vitas/seed2", "door", "vitas", 2, 0.5, total=4000,
+              curve=(0.2, 0.2, 0.2, 0.2))  # 0.2, never
+    write_run(tmp_path, "a/cnn/seed1", "door", "cnn", 1, 1.0, total=4000,
+              curve=(1.0, 1.0, 1.0, 1.0))  # 1.0, at 1000
+    d = write_run(tmp_path, "b/cnn/seed1", "lift", "cnn", 1, 1.0, total=4000)
+    (d / "metrics.jsonl").write_text("not json\n")  # kept for the final table, no curve
+    s = build(tmp_path, tmp_path / "report", reps=REPS, seed=0, plots=False)
+    md = (tmp_path / "report" / "table.md").read_text()
+    speed = md[md.index("## Learning speed"):]
+    sd = abs(0.5 + 2 / 30 - 0.2) / 2 ** 0.5  # sample std of two values
+    assert _row(speed, "door") == (
+        f"| door | {100 * (0.5 + 2 / 30 + 0.2) / 2:.1f} ± {100 * sd:.1f} (2); 3k / never "
+        "| **100.0** (1); 1k |")
+    assert _row(speed, "lift") == "| lift | – | – |"
+    assert _row(md, "lift") == "| lift | – | **100.0** (1) |"  # the final-success table keeps it
+    ls = s["learning_speed"]
+    assert ls["threshold"] == 0.8
+    assert ls["cells"]["door"]["vitas"]["scores"] == pytest.approx([0.5 + 2 / 30, 0.2])
+    assert "cnn" not in ls["cells"]["lift"]
+    assert ls["aggregates"]["cnn"]["runs"] == 1 and ls["aggregates"]["cnn"]["tasks"] == 1
+    assert ls["aggregates"]["vitas"]["mean"][0] == pytest.approx((0.5 + 2 / 30 + 0.2) / 2)
+    assert ls["poi"]["cnn"]["poi"] == pytest.approx([0.0, 0.0, 0.0])  # both below cnn's 1.0
+    runs = {r["rel"]: r for r in s["runs"]}
+    assert runs["a/vitas/seed1"]["first_step_at_threshold"] == 3000
+    assert runs["a/vitas/seed2"]["first_step_at_threshold"] is None
+    assert runs["b/cnn/seed1"]["mean_training_success"] is None
+    tex = (tmp_path / "report" / "table.tex").read_text()
+    assert "% learning speed" in tex and r"(2); 3k / never" in tex

@@ -15,6 +15,10 @@ corrupt file is listed as skipped with the reason. It writes into OUT (default D
 * aggregates across tasks and seeds per column: mean, median, IQM with 95% stratified bootstrap
   intervals, and the probability of improvement of the reference (``vitas``) over every other
   column with its interval (``vitas.experiments.stats``);
+* learning speed, for where final success saturates: per cell the mean training success over
+  the run (the area under metrics.jsonl's success curve over its step range) mean +- std, and
+  each seed's first step at >= 80% training success; its aggregates and probability of
+  improvement as above;
 * ``curves/<task>.png|svg``: training success and return against environment steps, the mean
   over seeds with a shaded min-max band; ``aggregate.png|svg``: the aggregates' intervals;
 * ``summary.json``: every number above, machine-readable.
@@ -39,6 +43,15 @@ import numpy as np
 
 from vitas.checkpoint import atomic_write_text
 from vitas.config import parse_kv, run_command
+from vitas.experiments.figures import (
+    RETURN,
+    STEP,
+    SUCCESS,
+    mean_band,
+    plot_aggregates,
+    plot_curves,
+    series,
+)
 from vitas.experiments.paper_results import SOURCE, PaperCell, paper_cell
 from vitas.experiments.stats import (
     DEFAULT_REPS,
@@ -48,7 +61,7 @@ from vitas.experiments.stats import (
 )
 from vitas.experiments.trial import ERROR_FILE, NOT_FIXED
 
-SUCCESS, RETURN, STEP = "charts/success_rate", "charts/episodic_return", "step"
+__all__ = ["RETURN", "STEP", "SUCCESS", "build", "collect", "main", "mean_band", "read_metrics"]
 MARKERS = ("config.json", "eval.json", "metrics.jsonl", ERROR_FILE)
 # task_options: every task option of the run (since 2026-12-21); tasks are rows, and the options
 # given (env_options) split rows, so the full record must not split columns
@@ -74,6 +87,31 @@ class Run:
     metrics: list[dict[str, Any]] | None = None
     label: str = ""
     row: str = ""
+    auc: float | None = None  # learning_speed(): mean training success over the run
+    first_hit: int | None = None  # learning_speed(): first step at >= THRESHOLD
+
+
+# the learning-speed table: where final success saturates (every method at 100% on an easy task),
+# how fast a method gets there still separates methods; 0.8 is the CPU issue's "80% by N steps"
+THRESHOLD = 0.8
+
+
+def learning_speed(run: Run) -> tuple[float | None, int | None]:
+    """(mean training success over the run, first step whose training success >= THRESHOLD).
+
+    The mean is the area under the training-success curve (metrics.jsonl, trapezoid rule) between
+    its first and last record divided by that range: the curve's average height, 1.0 for a run
+    that succeeds from its first record on. The step is None when the curve never reaches
+    THRESHOLD; both are None without a curve.
+    """
+    ser = series(run, SUCCESS)
+    if ser is None:
+        return None, None
+    xs, ys = ser
+    span = float(xs[-1] - xs[0])
+    area = float(np.sum((ys[1:] + ys[:-1]) / 2 * np.diff(xs)) / span) if span > 0 else float(ys[0])
+    hit = np.flatnonzero(ys >= THRESHOLD)
+    return area, (int(xs[hit[0]]) if hit.size else None)
 
 
 @dataclass
@@ -185,6 +223,7 @@ def collect(root: Path, out: Path | None = None) -> Report:
         r = load_run(d, root)
         if isinstance(r, Run):
             r.metrics, note = read_metrics(d / "metrics.jsonl")
+            r.auc, r.first_hit = learning_speed(r)
             if note:
                 rep.notes.append(f"{r.rel}: {note}")
             rep.runs.append(r)
@@ -239,10 +278,15 @@ def cells(rep: Report) -> tuple[list[str], list[str], dict[tuple[str, str], list
     return rows, cols, dict(grid)
 
 
-def cell_stats(runs: list[Run]) -> dict[str, Any]:
-    mean, std = mean_std([r.success for r in runs])
+def cell_stats(runs: list[Run], score: str = "success") -> dict[str, Any] | None:
+    """mean, sample std, n, seeds and scores of ``score`` (a Run field) over the runs that have
+    it; None when none has it."""
+    runs = [r for r in runs if getattr(r, score) is not None]
+    if not runs:
+        return None
+    mean, std = mean_std([getattr(r, score) for r in runs])
     return {"mean": mean, "std": std, "n": len(runs), "seeds": [r.seed for r in runs],
-            "scores": [r.success for r in runs]}
+            "scores": [getattr(r, score) for r in runs]}
 
 
 def paper_for(row_runs: list[Run]) -> PaperCell | None:
@@ -250,11 +294,16 @@ def paper_for(row_runs: list[Run]) -> PaperCell | None:
     return paper_cell(r.task, r.method, r.overrides, r.config.get("method_kwargs") or {})
 
 
-def aggregates(rep: Report, reps: int, seed: int, reference: str | None) -> dict[str, Any]:
+def aggregates(rep: Report, reps: int, seed: int, reference: str | None,
+               score: str = "success") -> dict[str, Any]:
+    """Per column: mean / median / IQM of ``score`` with intervals; P(reference > column)."""
     rows, cols, grid = cells(rep)
     agg, poi = {}, {}
-    groups = {c: {row: [r.success for r in grid[(row, c)]] for row in rows if (row, c) in grid}
+    groups = {c: {row: st["scores"] for row in rows
+                  if (row, c) in grid and (st := cell_stats(grid[(row, c)], score))}
               for c in cols}
+    groups = {c: g for c, g in groups.items() if g}
+    cols = [c for c in cols if c in groups]
     for c in cols:
         iv = bootstrap_aggregates(list(groups[c].values()), reps=reps, seed=seed)
         agg[c] = {"tasks": len(groups[c]), "runs": sum(map(len, groups[c].values())),
@@ -297,17 +346,25 @@ def _esc(s: str, tex: bool) -> str:
     return s.translate(_TEX) if tex else s.replace("|", "\\|")
 
 
-def _row_cells(keys: list[tuple[str, str]], grid: dict, tex: bool) -> list[str]:
-    """Cell texts of one table row (``keys`` = (row, column) per cell), the best mean bold."""
-    stats = [cell_stats(grid[k]) if k in grid else None for k in keys]
+def _hits(runs: list[Run]) -> str:
+    return " / ".join(f"{r.first_hit / 1000:.0f}k" if r.first_hit is not None else "never"
+                      for r in runs if r.auc is not None)
+
+
+def _row_cells(keys: list[tuple[str, str]], grid: dict, tex: bool,
+               score: str = "success") -> list[str]:
+    """Cell texts of one table row (``keys`` = (row, column) per cell), the best mean bold; with
+    ``score="auc"`` each cell also lists its runs' first steps at THRESHOLD."""
+    stats = [cell_stats(grid[k], score) if k in grid else None for k in keys]
     best = max((s["mean"] for s in stats if s), default=None)
     out = []
-    for s in stats:
+    for k, s in zip(keys, stats):
         if s is None:
             out.append("–" if not tex else "--")
             continue
         body, n = _cell_text(s, tex)
-        out.append((_bold(body, tex) if math.isclose(s["mean"], best) else body) + n)
+        out.append((_bold(body, tex) if math.isclose(s["mean"], best) else body) + n
+                   + (f"; {_hits(grid[k])}" if score == "auc" else ""))
     return out
 
 
@@ -332,14 +389,14 @@ def _table(header: list[str], body: list[list[str]], tex: bool) -> list[str]:
     return lines + ["| " + " | ".join(r) + " |" for r in body] + [""]
 
 
-def flat_table(rep: Report, tex: bool) -> list[str]:
-    """Rows = tasks, columns = every column label; paper rows under the tasks."""
+def flat_table(rep: Report, tex: bool, score: str = "success") -> list[str]:
+    """Rows = tasks, columns = every column label; paper rows under the tasks (final success)."""
     rows, cols, grid = cells(rep)
     body = []
     for row in rows:
         keys = [(row, c) for c in cols]
-        body.append([_esc(row, tex), *_row_cells(keys, grid, tex)])
-        pr = _paper_row(keys, grid, tex)
+        body.append([_esc(row, tex), *_row_cells(keys, grid, tex, score)])
+        pr = _paper_row(keys, grid, tex) if score == "success" else None
         if pr:
             body.append([pr[0], *pr[1]])
     return _table(["task", *(_esc(c, tex) for c in cols)], body, tex)
@@ -418,123 +475,6 @@ def stats_tables(stats: dict[str, Any], reference: str | None, tex: bool) -> lis
 
 
 # ---------------------------------------------------------------------------------------------
-# figures
-# ---------------------------------------------------------------------------------------------
-def _series(run: Run, key: str) -> tuple[np.ndarray, np.ndarray] | None:
-    pts = [(r[STEP], r[key]) for r in run.metrics or []
-           if isinstance(r.get(key), (int, float)) and math.isfinite(r[key])]
-    if not pts:
-        return None
-    xs, ys = np.asarray(pts, dtype=np.float64).T
-    return xs, ys
-
-
-def mean_band(runs: list[Run], key: str) -> tuple[np.ndarray, ...] | None:
-    """(steps, mean, min, max) over the runs' curves of ``key``, on the steps of the longest
-    curve within the range every run covers (each run interpolated linearly)."""
-    ser = [s for s in (_series(r, key) for r in runs) if s is not None]
-    if not ser:
-        return None
-    lo, hi = max(s[0][0] for s in ser), min(s[0][-1] for s in ser)
-    base = max(ser, key=lambda s: len(s[0]))[0]
-    xs = base[(base >= lo) & (base <= hi)]
-    if xs.size == 0:
-        return None
-    ys = np.stack([np.interp(xs, x, y) for x, y in ser])
-    return xs, ys.mean(axis=0), ys.min(axis=0), ys.max(axis=0)
-
-
-def _plt() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig: Any, base: Path) -> list[Path]:
-    base.parent.mkdir(parents=True, exist_ok=True)
-    out = []
-    for ext in ("png", "svg"):
-        p = base.with_suffix(f".{ext}")
-        fig.savefig(p, dpi=120 if ext == "png" else None, bbox_inches="tight")
-        out.append(p)
-    _plt().close(fig)
-    return out
-
-
-def _slug(s: str) -> str:
-    return "".join(c if c.isalnum() or c in "._-" else "_" for c in s)
-
-
-def plot_curves(rep: Report, out: Path) -> dict[str, list[Path]]:
-    """One figure per task: training success and return vs steps, one line per column."""
-    import matplotlib.ticker
-
-    plt = _plt()
-    rows, cols, grid = cells(rep)
-    colors = plt.get_cmap("tab10" if len(cols) <= 10 else "tab20").colors
-    files = {}
-    for row in rows:
-        fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
-        drawn = False
-        for i, c in enumerate(cols):
-            runs = [r for r in grid.get((row, c), []) if r.metrics]
-            for ax, key in zip(axes, (SUCCESS, RETURN)):
-                mb = mean_band(runs, key)
-                if mb is None:
-                    continue
-                xs, m, lo, hi = mb
-                col = colors[i % len(colors)]
-                ax.plot(xs, m, color=col, lw=1.6, label=f"{c} (n={len(runs)})")
-                ax.fill_between(xs, lo, hi, color=col, alpha=0.18, lw=0)
-                drawn = True
-        if not drawn:
-            plt.close(fig)
-            continue
-        for ax, name in zip(axes, ("training success rate", "training episodic return")):
-            ax.set_xlabel("environment steps")
-            ax.xaxis.set_major_formatter(matplotlib.ticker.EngFormatter(sep=""))
-            ax.set_ylabel(name)
-            ax.grid(alpha=0.3)
-        axes[0].set_ylim(-0.02, 1.02)
-        fig.suptitle(f"{row}: mean over seeds, shaded min-max over seeds "
-                     "(training episodes, last 32)", fontsize=10)
-        fig.tight_layout()
-        handles, labels = axes[0].get_legend_handles_labels()
-        fig.legend(handles, labels, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 0.0),
-                   ncol=min(3, len(labels)), frameon=False)
-        files[row] = _save(fig, out / "curves" / _slug(row))
-    return files
-
-
-def plot_aggregates(stats: dict[str, Any], out: Path) -> list[Path]:
-    """Mean, median and IQM of final success per column with their 95% intervals."""
-    agg = stats["aggregates"]
-    if not agg:
-        return []
-    plt = _plt()
-    names = list(agg)
-    fig, axes = plt.subplots(1, 3, figsize=(11, 0.45 * len(names) + 1.4), sharey=True)
-    y = np.arange(len(names))
-    for ax, key in zip(axes, ("mean", "median", "iqm")):
-        v = np.asarray([agg[n][key] for n in names]) * 100
-        ax.hlines(y, v[:, 1], v[:, 2], lw=6, alpha=0.45, color="tab:blue")
-        ax.plot(v[:, 0], y, "k|", ms=14, mew=2)
-        ax.set_title(key.upper() if key == "iqm" else key)
-        ax.set_xlim(-2, 102)
-        ax.set_xlabel("final success rate (%)")
-        ax.grid(axis="x", alpha=0.3)
-    axes[0].set_yticks(y, names)
-    axes[0].invert_yaxis()
-    fig.suptitle("across tasks and seeds: point estimate, 95% stratified bootstrap interval",
-                 fontsize=10)
-    fig.tight_layout()
-    return _save(fig, out / "aggregate")
-
-
-# ---------------------------------------------------------------------------------------------
 # the report
 # ---------------------------------------------------------------------------------------------
 def _settings(rep: Report) -> list[str]:
@@ -555,8 +495,10 @@ def build(root: Path, out: Path, reps: int = DEFAULT_REPS, seed: int = 0,
     out.mkdir(parents=True, exist_ok=True)
     rows, cols, grid = cells(rep)
     stats = aggregates(rep, reps, seed, reference) if rep.runs else {"aggregates": {}, "poi": {}}
+    speed = (aggregates(rep, reps, seed, reference, score="auc") if rep.runs
+             else {"aggregates": {}, "poi": {}})
     ref = reference if reference in cols else None
-    curves = plot_curves(rep, out) if plots and rep.runs else {}
+    curves = plot_curves(rows, cols, grid, out) if plots and rep.runs else {}
     agg_fig = plot_aggregates(stats, out) if plots and rep.runs else []
     gt_md, gt_tex = grid_tables(rep, False), grid_tables(rep, True)
     cmd = " ".join(["vitas", "report", *(argv or [str(root)])])
@@ -582,6 +524,16 @@ def build(root: Path, out: Path, reps: int = DEFAULT_REPS, seed: int = 0,
             f"replicates, seed {seed}; runs resampled within each task, as rliable).{poi_text}"),
            ""]
     md += stats_tables(stats, ref, False) if rep.runs else ["(no finished runs)", ""]
+    thr = f"{100 * THRESHOLD:.0f}%"
+    md += ["## Learning speed (%)", "",
+           ("Where final success saturates, how fast a run got there still separates methods. "
+            "Cell: the mean training success over the run in percent (the area under the "
+            "training-success curve of metrics.jsonl divided by its step range), mean ± sample "
+            f"std over seeds, (n) seeds, then each seed's first step at >= {thr} training "
+            "success (`never`: not within the run); bold: the best mean of the row. The "
+            "aggregates and P(improvement) below are of that mean training success."), ""]
+    md += flat_table(rep, False, score="auc")
+    md += stats_tables(speed, ref, False) if speed["aggregates"] else ["(no curves)", ""]
     if curves or agg_fig:
         md += ["## Learning curves", "",
                ("Training success rate and episodic return (the last 32 training episodes, "
@@ -595,7 +547,10 @@ def build(root: Path, out: Path, reps: int = DEFAULT_REPS, seed: int = 0,
     if rep.notes:
         md += ["## Notes", "", *(f"- {n}" for n in rep.notes), ""]
     tex = [f"% vitas report {root}: final success rate (%), mean $\\pm$ std over seeds (n)",
-           *gt_tex, *flat_table(rep, True), *(stats_tables(stats, ref, True) if rep.runs else [])]
+           *gt_tex, *flat_table(rep, True), *(stats_tables(stats, ref, True) if rep.runs else []),
+           f"% learning speed: mean training success over the run (%), first step at >= {thr}",
+           *flat_table(rep, True, score="auc"),
+           *(stats_tables(speed, ref, True) if speed["aggregates"] else [])]
     atomic_write_text(out / "table.md", "\n".join(md))
     atomic_write_text(out / "table.tex", "\n".join(tex))
     summary = {
@@ -606,9 +561,15 @@ def build(root: Path, out: Path, reps: int = DEFAULT_REPS, seed: int = 0,
                             "paper": (p.__dict__ if (p := paper_for(grid[(row, c)])) else None)}
                         for c in cols if (row, c) in grid} for row in rows},
         **stats,
+        "learning_speed": {
+            "threshold": THRESHOLD,
+            "cells": {row: {c: st for c in cols if (row, c) in grid
+                            and (st := cell_stats(grid[(row, c)], "auc"))} for row in rows},
+            **speed},
         "runs": [{"rel": r.rel, "task": r.task, "method": r.method, "seed": r.seed,
                   "row": r.row, "column": r.label, "success_rate": r.success,
-                  "mean_return": r.mean_return, "step": r.step} for r in rep.runs],
+                  "mean_return": r.mean_return, "step": r.step, "mean_training_success": r.auc,
+                  "first_step_at_threshold": r.first_hit} for r in rep.runs],
         "skipped": [{"folder": f, "reason": w} for f, w in rep.skipped],
         "notes": rep.notes,
         "figures": [str(p) for ps in curves.values() for p in ps] + [str(p) for p in agg_fig],
