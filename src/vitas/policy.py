@@ -252,6 +252,10 @@ def _write_bundle(out: str | Path, tensors: dict[str, torch.Tensor], record: dic
 def save_diffusion_bundle(policy: DiffusionPolicy, out: str | Path,
                           source: dict[str, Any] | None = None) -> Path:
     """Bundle an in-memory Diffusion Policy (its current weights and fitted normaliser)."""
+    if policy.config.action_mode != "delta":  # a served chunk would need the client's positions
+        raise BundleError(f"a policy with action_mode={policy.config.action_mode!r} cannot be "
+                          "bundled yet: `vitas serve` sends env actions (deltas); evaluate it "
+                          "with `vitas eval-il`")
     state = policy.state_dict()
     norm = {}
     for k in policy.normalizer.keys:

@@ -32,6 +32,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from vitas.il.actions import to_policy_actions
+
 FORMAT_VERSION = 1
 # Per-step layout of every key vitas writes: (dtype, rank of one step, description)
 KEY_SCHEMA: dict[str, tuple[str, int, str]] = {
@@ -346,15 +348,19 @@ class DemoSequenceDataset(torch.utils.data.Dataset):
     Sample: {"obs": {key: [To, *step]}, "action": [Tp, A], "episode": int, "t": int}, where
     obs covers steps s .. s+To-1 and actions steps s .. s+Tp-1 (edge-padded; To = n_obs_steps,
     Tp = horizon, pad_before = To - 1, pad_after = n_action_steps - 1, as in DP).
-    ``episodes`` selects a subset (e.g. a validation split).
+    ``episodes`` selects a subset (e.g. a validation split). ``action_mode`` ("delta" or
+    "abs_pos", ``vitas.il.actions``): "abs_pos" turns the demonstrated actions into position
+    setpoints with each step's own proprio (then "proprio" must be in the demos).
     """
 
     def __init__(
         self, buffer: DemoBuffer, obs_keys: Iterable[str], horizon: int = 16, n_obs_steps: int = 2,
         n_action_steps: int = 8, episodes: Iterable[int] | None = None,
+        action_mode: str = "delta",
     ) -> None:
         self.obs_keys = tuple(obs_keys)
-        for k in (*self.obs_keys, "action"):
+        need = ("proprio",) if action_mode == "abs_pos" else ()
+        for k in (*self.obs_keys, "action", *need):
             if k not in buffer.keys:
                 raise DemoDataError(f"{buffer.path}: key {k!r} needed by the policy is missing (has {buffer.keys})")
         self.horizon, self.n_obs_steps = horizon, n_obs_steps
@@ -367,6 +373,8 @@ class DemoSequenceDataset(torch.utils.data.Dataset):
         self.ep_ids = np.asarray(eps)
         rows = np.concatenate([np.arange(s, s + n) for s, n in zip(self.ep_start, self.ep_len)])
         self.data = {k: buffer.array(k)[rows] for k in (*self.obs_keys, "action")}
+        proprio = buffer.array("proprio")[rows] if need else None
+        self.data["action"] = to_policy_actions(self.data["action"], proprio, action_mode)
         self.ep_offset = np.concatenate([[0], np.cumsum(self.ep_len)[:-1]])  # in self.data rows
         self.index = sequence_starts(self.ep_len, horizon, n_obs_steps - 1, n_action_steps - 1)
 

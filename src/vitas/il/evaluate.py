@@ -121,7 +121,7 @@ def rollout(
         actions = policy.predict_action(batch, generator=generator, **predict_kw)[0].cpu().numpy()
         times.append((time.perf_counter() - t0) * 1e3)
         for a in actions:
-            obs, _, terminated, truncated, info = env.step(np.clip(a, -1.0, 1.0))
+            obs, _, terminated, truncated, info = env.step(policy.env_action(a, obs.get("proprio")))
             steps += 1
             hist.append(frame(obs))
             if frames is not None:

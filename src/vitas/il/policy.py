@@ -40,6 +40,7 @@ from vitas.checkpoint import load_checkpoint, load_module_state, unprefixed
 from vitas.config import NonFiniteLoss
 from vitas.device import fused_optimizer
 from vitas.il import onnx_step
+from vitas.il.actions import ACTION_MODES, to_env_action
 from vitas.il.unet import ConditionalUnet1D
 from vitas.methods.base import BatchInfo, Method
 from vitas.methods.registry import build_method, method_config_pins, method_info
@@ -127,6 +128,10 @@ class DiffusionPolicyConfig:
     """DDIM's eta at inference: 0 is the deterministic sampler (DP's), 1 adds DDPM-level noise
     per step. 1 by default: on stack (state policy, 50 episodes) eta 1 gave 22/50 and eta 0 8/50
     from the same weights (docs/results.md, "Imitation learning")"""
+    action_mode: str = "delta"
+    """what the policy predicts (``vitas.il.actions``): "delta", the environment's actions, or
+    "abs_pos", world position setpoints of the end effector (DP's position control) turned
+    back into deltas from the current position at every executed step"""
 
     def __post_init__(self) -> None:
         def bad(name: str, allowed: str) -> ValueError:
@@ -157,6 +162,8 @@ class DiffusionPolicyConfig:
         if not isinstance(self.ddim_eta, (int, float)) or isinstance(self.ddim_eta, bool) or not 0.0 <= self.ddim_eta <= 1.0:
             raise bad("ddim_eta", "a number in [0, 1]")
         self.ddim_eta = float(self.ddim_eta)
+        if self.action_mode not in ACTION_MODES:
+            raise bad("action_mode", str(ACTION_MODES))
         if self.beta_schedule not in ("linear", "scaled_linear", "squaredcos_cap_v2"):
             raise bad("beta_schedule", "'linear', 'scaled_linear', 'squaredcos_cap_v2'")
 
@@ -544,6 +551,13 @@ class DiffusionPolicy(nn.Module):
         traj = self.sample_trajectory(obs, generator=generator, **kw)
         s = self.config.n_obs_steps - 1
         return traj[:, s : s + self.config.n_action_steps]
+
+    def env_action(self, action: np.ndarray, proprio: np.ndarray | None) -> np.ndarray:
+        """One predicted action [A] (a row of ``predict_action``) -> the env action [A] in
+        [-1, 1], given the raw proprio [D] of the step it is executed at (``action_mode``)."""
+        if self.config.action_mode != "delta" and proprio is None:
+            raise ValueError(f"action_mode={self.config.action_mode!r} needs the current proprio")
+        return to_env_action(action, proprio, self.config.action_mode)
 
     # -- persistence ------------------------------------------------------------------------
     def config_dict(self) -> dict[str, Any]:

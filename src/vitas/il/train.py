@@ -57,6 +57,7 @@ from vitas.config import (
 )
 from vitas.device import pick_device
 from vitas.envs.registry import list_tasks, recorded_options
+from vitas.il.actions import check_abs_pos_task
 from vitas.il.data import IMAGE_KEYS, DemoSequenceDataset, epoch_order, open_demos
 from vitas.il.policy import (
     POLICY_KIND,
@@ -241,11 +242,15 @@ class ILTrainer:
         n_val = cfg.val_episodes
         check(n_val < buf.n_episodes, "val_episodes", n_val,
               f"fewer than the {buf.n_episodes} demonstrations (some must remain for training)")
+        if pcfg.action_mode == "abs_pos":
+            check_abs_pos_task(self.task)
         windows = (buf, self.policy.obs_keys, pcfg.horizon, pcfg.n_obs_steps, pcfg.n_action_steps)
-        self.dataset = DemoSequenceDataset(*windows, episodes=range(buf.n_episodes - n_val))
+        mode = {"action_mode": pcfg.action_mode}
+        self.dataset = DemoSequenceDataset(*windows, episodes=range(buf.n_episodes - n_val), **mode)
         self.val_batches: list[dict[str, Any]] = []
         if n_val:
-            val = DemoSequenceDataset(*windows, episodes=range(buf.n_episodes - n_val, buf.n_episodes))
+            val = DemoSequenceDataset(*windows, episodes=range(buf.n_episodes - n_val, buf.n_episodes),
+                                      **mode)
             pick = np.linspace(0, len(val) - 1, min(len(val), VAL_WINDOWS)).round().astype(int)
             chunk = min(cfg.batch_size, len(pick))
             self.val_batches = [
