@@ -95,6 +95,22 @@ def test_table_cells_aggregates_and_bounds_match_hand_computed_values(tmp_path):
     assert r"mean [95\% CI]" in tex and "95% CI" not in tex  # % starts a LaTeX comment
 
 
+def test_small_samples_get_a_caution_that_names_the_smallest_cell(tmp_path):
+    table_i_root(tmp_path / "a")  # 3 runs per cell
+    s = build(tmp_path / "a", tmp_path / "ra", reps=100, plots=False)
+    assert s["bootstrap"]["min_runs_per_cell"] == 3
+    assert "smallest cell has 3 run(s)" in (tmp_path / "ra" / "table.md").read_text()
+    assert "zero width" not in s["bootstrap"]["small_n_caution"]
+    write_run(tmp_path / "a", "door/vtt/seed1", "door", "vtt", 1, 0.4)  # n = 1
+    s = build(tmp_path / "a", tmp_path / "ra", reps=100, plots=False)
+    assert s["bootstrap"]["min_runs_per_cell"] == 1 and "zero width" in s["bootstrap"]["small_n_caution"]
+    for seed in range(1, 6):  # 5 seeds in every cell: no caution
+        write_run(tmp_path / "b", f"door/vitas/seed{seed}", "door", "vitas", seed, 0.1 * seed)
+    s = build(tmp_path / "b", tmp_path / "rb", reps=100, plots=False)
+    assert s["bootstrap"]["small_n_caution"] is None
+    assert "Caution" not in (tmp_path / "rb" / "table.md").read_text()
+
+
 def test_missing_or_corrupt_files_are_listed_as_skipped(tmp_path, capsys):
     table_i_root(tmp_path)
     write_run(tmp_path, "door/vtt/seed1", "door", "vtt", 1, None)  # no eval.json: unfinished

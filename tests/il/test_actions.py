@@ -43,6 +43,16 @@ def test_scale_is_the_robosuite_controllers():
     assert OSC_POS_SCALE == ROBOSUITE_SCALE
 
 
+def test_abs_pos_tasks_are_the_single_arm_robosuite_tasks():
+    """A new single-arm robosuite task must be added to ABS_POS_TASKS (after checking that its
+    base axes are the world's and proprio[:3] is the eef position) or this test fails."""
+    from vitas.envs.robosuite import TASKS
+    from vitas.il.actions import ABS_POS_TASKS
+
+    single_arm = {name for name, t in TASKS.items() if len(t.robots) == 1}
+    assert set(ABS_POS_TASKS) == single_arm
+
+
 def test_bad_modes_and_tasks():
     with pytest.raises(ValueError, match="action_mode='velocity' is invalid"):
         to_policy_actions(np.zeros((2, 3)), np.zeros((2, 3)), "velocity")

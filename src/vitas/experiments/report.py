@@ -455,6 +455,25 @@ def grid_tables(rep: Report, tex: bool) -> list[str]:
     return out
 
 
+SMALL_N = 5  # fewer runs per cell than this: the percentile bootstrap is too narrow
+
+
+def small_n_note(grid: dict[tuple[str, str], list[Run]]) -> str | None:
+    """A caution when some cell has fewer than ``SMALL_N`` runs, else None: a percentile
+    bootstrap over n runs can only return values among those n (its interval is a range of
+    resampled means), so with few seeds it understates the uncertainty and at n = 1 it has zero
+    width (Agarwal et al., NeurIPS 2021, recommend more runs or reading the intervals as rough)."""
+    if not grid:
+        return None
+    n = min(len(v) for v in grid.values())
+    if n >= SMALL_N:
+        return None
+    return (f"**Caution: small samples.** The smallest cell has {n} run(s) (fewer than "
+            f"{SMALL_N}): the bootstrap intervals resample only those runs, understate the "
+            "uncertainty" + (" and have zero width where n = 1" if n == 1 else "")
+            + "; read them as rough, and differences within them as not shown.")
+
+
 def _ci(v: list[float]) -> str:
     return f"{_pct(v[0])} [{_pct(v[1])}, {_pct(v[2])}]"
 
@@ -523,6 +542,8 @@ def build(root: Path, out: Path, reps: int = DEFAULT_REPS, seed: int = 0,
             f"final success rate, 95% stratified bootstrap intervals (percentile, {reps} "
             f"replicates, seed {seed}; runs resampled within each task, as rliable).{poi_text}"),
            ""]
+    caution = small_n_note(grid)
+    md += [caution, ""] if caution else []
     md += stats_tables(stats, ref, False) if rep.runs else ["(no finished runs)", ""]
     thr = f"{100 * THRESHOLD:.0f}%"
     md += ["## Learning speed (%)", "",
@@ -555,7 +576,9 @@ def build(root: Path, out: Path, reps: int = DEFAULT_REPS, seed: int = 0,
     atomic_write_text(out / "table.tex", "\n".join(tex))
     summary = {
         "root": str(root), "reference": ref,
-        "bootstrap": {"reps": reps, "seed": seed, "size": 0.95},
+        "bootstrap": {"reps": reps, "seed": seed, "size": 0.95,
+                      "min_runs_per_cell": min((len(v) for v in grid.values()), default=0),
+                      "small_n_caution": caution},
         "axes": rep.axes, "column_settings": rep.split, "rows": rows, "columns": cols,
         "cells": {row: {c: {**cell_stats(grid[(row, c)]),
                             "paper": (p.__dict__ if (p := paper_for(grid[(row, c)])) else None)}

@@ -373,7 +373,9 @@ class DemoSequenceDataset(torch.utils.data.Dataset):
         self.ep_ids = np.asarray(eps)
         rows = np.concatenate([np.arange(s, s + n) for s, n in zip(self.ep_start, self.ep_len)])
         self.data = {k: buffer.array(k)[rows] for k in (*self.obs_keys, "action")}
-        proprio = buffer.array("proprio")[rows] if need else None
+        proprio = None
+        if need:  # read once: reuse the observation's copy when proprio is also an input
+            proprio = self.data["proprio"] if "proprio" in self.data else buffer.array("proprio")[rows]
         self.data["action"] = to_policy_actions(self.data["action"], proprio, action_mode)
         self.ep_offset = np.concatenate([[0], np.cumsum(self.ep_len)[:-1]])  # in self.data rows
         self.index = sequence_starts(self.ep_len, horizon, n_obs_steps - 1, n_action_steps - 1)
