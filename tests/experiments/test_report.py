@@ -95,6 +95,33 @@ def test_table_cells_aggregates_and_bounds_match_hand_computed_values(tmp_path):
     assert r"mean [95\% CI]" in tex and "95% CI" not in tex  # % starts a LaTeX comment
 
 
+def test_per_run_table_known_numbers(tmp_path):
+    # curve at steps 250 / 500 / 750 / 1000 of total 1000: 0.0, 0.2, 0.6, 0.9
+    d = write_run(tmp_path, "door/vitas/seed1", "door", "vitas", 1, 0.75, total=1000,
+                  curve=(0.0, 0.2, 0.6, 0.9))
+    ev = json.loads((d / "eval.json").read_text())
+    (d / "eval.json").write_text(json.dumps({**ev, "successes": 15, "episodes": 20}))
+    # records at 500 / 1000: nothing before 500; 600 -> 0.1 + 0.2 * 100/500 = 0.14
+    write_run(tmp_path, "door/cnn/seed2", "door", "cnn", 2, 0.5, total=1000, curve=(0.1, 0.3))
+    s = build(tmp_path, tmp_path / "r", reps=100, plots=False)
+    run = next(r for r in s["runs"] if r["method"] == "vitas")
+    # 0.2 of 1000 = step 200: before the first record (250) -> None; 400: 0.0 + 0.2 * 150/250
+    # = 0.12; 600: 0.2 + 0.4 * 100/250 = 0.36
+    assert run["training_success_at"]["0.2"] is None
+    assert run["training_success_at"]["0.4"] == pytest.approx(0.12)
+    assert run["training_success_at"]["0.6"] == pytest.approx(0.36)
+    assert run["max_training_success"] == pytest.approx(0.9)
+    assert (run["successes"], run["episodes"]) == (15, 20)
+    assert run["wilson95"] == pytest.approx([0.5313, 0.8881], abs=1e-4)  # Wilson, 15/20
+    cnn = next(r for r in s["runs"] if r["method"] == "cnn")
+    assert "successes" not in cnn and cnn["first_step_at_threshold"] is None
+    md = (tmp_path / "r" / "table.md").read_text()
+    assert _row(md, "vitas, seed 1 (door)") == (
+        "| vitas, seed 1 (door) | 15/20 = 75% (53-89%) | – / 12% / 36% (90%) | 1,000 | 1,000 |")
+    assert _row(md, "cnn, seed 2 (door)") == (
+        "| cnn, seed 2 (door) | 50% | – / – / 14% (30%) | never | 1,000 |")
+
+
 def test_small_samples_get_a_caution_that_names_the_smallest_cell(tmp_path):
     table_i_root(tmp_path / "a")  # 3 runs per cell
     s = build(tmp_path / "a", tmp_path / "ra", reps=100, plots=False)

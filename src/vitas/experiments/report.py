@@ -21,6 +21,8 @@ corrupt file is listed as skipped with the reason. It writes into OUT (default D
   improvement as above;
 * ``curves/<task>.png|svg``: training success and return against environment steps, the mean
   over seeds with a shaded min-max band; ``aggregate.png|svg``: the aggregates' intervals;
+* a per-run table (``vitas.experiments.run_table``): each run's final evaluation with its Wilson
+  interval, its training success at 20 / 40 / 60% of total_steps and its maximum;
 * ``summary.json``: every number above, machine-readable.
 
 Columns never mix settings: any config setting (total steps, preset, a PPO field) or method
@@ -53,6 +55,7 @@ from vitas.experiments.figures import (
     series,
 )
 from vitas.experiments.paper_results import SOURCE, PaperCell, paper_cell
+from vitas.experiments.run_table import run_numbers, run_rows
 from vitas.experiments.stats import (
     DEFAULT_REPS,
     bootstrap_aggregates,
@@ -89,6 +92,7 @@ class Run:
     row: str = ""
     auc: float | None = None  # learning_speed(): mean training success over the run
     first_hit: int | None = None  # learning_speed(): first step at >= THRESHOLD
+    evaluation: dict[str, Any] = field(default_factory=dict)  # eval.json's counts
 
 
 # the learning-speed table: where final success saturates (every method at 100% on an easy task),
@@ -201,9 +205,10 @@ def load_run(path: Path, root: Path) -> Run | tuple[str, str]:
     if isinstance(step, int) and isinstance(total, int) and step < total:
         return rel, f"evaluated at step {step} < total_steps {total} (stopped early)"
     ret = ev.get("mean_return")
+    counts = {k: ev[k] for k in ("successes", "episodes") if isinstance(ev.get(k), int)}
     return Run(rel, task, method, seed, cfg, float(sr),
                float(ret) if isinstance(ret, (int, float)) else None,
-               step if isinstance(step, int) else None, overrides, env)
+               step if isinstance(step, int) else None, overrides, env, evaluation=counts)
 
 
 def _fmt(v: Any) -> str:
@@ -562,6 +567,13 @@ def build(root: Path, out: Path, reps: int = DEFAULT_REPS, seed: int = 0,
                 "min-max over seeds."), ""]
         md += [f"![{row}](curves/{p[0].name})" for row, p in curves.items()]
         md += ([f"![aggregates]({agg_fig[0].name})"] if agg_fig else []) + [""]
+    if rep.runs:
+        ordered = sorted(rep.runs, key=lambda r: (rows.index(r.row), cols.index(r.label), r.seed))
+        md += ["## Runs", "",
+               ("One row per run folder: the final evaluation (eval.json) with its Wilson 95% "
+                "interval, the training success (metrics.jsonl, interpolated) at fractions of "
+                f"the run's total_steps and its maximum, the first step at >= {thr} training "
+                "success, the evaluated step."), "", *_table(*run_rows(ordered, thr), False)]
     if rep.skipped:
         md += ["## Skipped run folders", ""]
         md += [f"- `{rel}`: {why}" for rel, why in rep.skipped] + [""]
@@ -592,7 +604,7 @@ def build(root: Path, out: Path, reps: int = DEFAULT_REPS, seed: int = 0,
         "runs": [{"rel": r.rel, "task": r.task, "method": r.method, "seed": r.seed,
                   "row": r.row, "column": r.label, "success_rate": r.success,
                   "mean_return": r.mean_return, "step": r.step, "mean_training_success": r.auc,
-                  "first_step_at_threshold": r.first_hit} for r in rep.runs],
+                  "first_step_at_threshold": r.first_hit, **run_numbers(r)} for r in rep.runs],
         "skipped": [{"folder": f, "reason": w} for f, w in rep.skipped],
         "notes": rep.notes,
         "figures": [str(p) for ps in curves.values() for p in ps] + [str(p) for p in agg_fig],
