@@ -3,7 +3,8 @@
 Diagnostic for issue 15 (is cube A's yaw what the image policies cannot see?): with
 ``object_state=True`` the Stack proprio is eef_pos (3), eef_quat (4), gripper_qpos (2), then
 robosuite's object-state: cubeA_pos (3), cubeA_quat (4), cubeB_pos (3), cubeB_quat (4),
-gripper_to_cubeA (3), gripper_to_cubeB (3), cubeA_to_cubeB (3). This zeroes the two cube
+cubeA_to_cubeB (3), gripper_to_cubeA (3), gripper_to_cubeB (3) (checked on the demos:
+cubeA_to_cubeB = B - A, gripper_to_cubeA = A - eef_pos). This zeroes the two cube
 quaternions (proprio columns 12-15 and 19-22) wherever the environment builds proprio, so the
 demonstrations collected and the evaluation episodes both lack them; the scripted expert reads
 the simulator state and is unaffected.
