@@ -24,7 +24,7 @@ _proprio, _reset = RobosuiteTactileEnv._proprio, RobosuiteTactileEnv.reset
 
 
 def _reset_offset(self, *, seed=None, options=None):  # type: ignore[no-untyped-def]
-    theta = np.random.default_rng([7, -1 if seed is None else seed]).uniform(0.0, 2 * np.pi)
+    theta = np.random.default_rng([7, 0 if seed is None else seed]).uniform(0.0, 2 * np.pi)
     self._cube_a_offset = RADIUS * np.array([np.cos(theta), np.sin(theta), 0.0], np.float32)
     return _reset(self, seed=seed, options=options)
 
