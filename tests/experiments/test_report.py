@@ -308,3 +308,45 @@ def test_learning_speed_table_known_areas_and_first_steps(tmp_path):
     assert runs["b/cnn/seed1"]["mean_training_success"] is None
     tex = (tmp_path / "report" / "table.tex").read_text()
     assert "% learning speed" in tex and r"(2); 3k / never" in tex
+
+
+def test_ablations_are_laid_out_as_table_v_with_its_numbers(tmp_path):
+    """Plain vitas (V), two ablation methods and vitas k=1 (K1) on insertion-easy: the ablation
+    table has them in the paper's column order with Table V's Insertion row (a proxy) under it,
+    in both the final-success and the learning-speed sections; cnn is not an ablation."""
+    spec = {("vitas", ()): (0.9, 0.7), ("vitas-no-cvae", ()): (1.0, 0.8),
+            ("vitas-no-tactile", ()): (0.5,), ("vitas", ("k=1",)): (0.3, 0.2),
+            ("cnn", ()): (1.0,)}
+    for (method, opts), ss in spec.items():
+        name = "-".join([method, *opts])
+        for seed, s in enumerate(ss, 1):
+            write_run(tmp_path, f"insertion-easy/{name}/seed{seed}", "insertion-easy", method,
+                      seed, s, options=opts, curve=(0.0, s))
+    s = build(tmp_path, tmp_path / "out", reps=200, plots=False)
+    md = (tmp_path / "out" / "table.md").read_text()
+    assert s["ablation_columns"] == {"V": "vitas", "TA": "vitas-no-tactile",
+                                     "C": "vitas-no-cvae", "K1": "vitas k=1"}
+    final = md[md.index("### Ablations"):md.index("## Across")]
+    assert "| task | V (vitas) | TA (vitas-no-tactile) | C (vitas-no-cvae) | K1 (vitas k=1) |" in final
+    assert _row(final, "insertion-easy") == (
+        "| insertion-easy | 80.0 ± 14.1 (2) | 50.0 (1) | **90.0 ± 14.1** (2) | 25.0 ± 7.1 (2) |")
+    # Table V, row Insertion: V 99.2, TA 88.1, C 71.1, K1 83.3 (not Table I's 98.2 for V)
+    assert _row(final, "paper: Insertion (proxy: another task)") == (
+        "| paper: Insertion (proxy: another task) | 99.2 | 88.1 | 71.1 | 83.3 |")
+    speed = md[md.index("## Learning speed"):]
+    abl_speed = speed[speed.index("Ablations (Table V columns)"):]
+    # curve (0, s) at steps 512 / 1024: mean training success s / 2; vitas seeds 0.45, 0.35
+    assert _row(abl_speed, "insertion-easy").startswith("| insertion-easy | 40.0 ± 7.1 (2); ")
+    assert "paper:" not in abl_speed[:abl_speed.index("| method |")]  # no paper learning speed
+    tex = (tmp_path / "out" / "table.tex").read_text()
+    assert r"K1 (vitas k=1)" in tex and "99.2" in tex
+
+
+def test_no_ablation_table_without_plain_vitas_or_without_an_ablation(tmp_path):
+    table_i_root(tmp_path)  # vitas, cnn, concat: no ablation
+    s = build(tmp_path, tmp_path / "a", reps=200, plots=False)
+    assert s["ablation_columns"] == {} and "### Ablations" not in (tmp_path / "a" / "table.md").read_text()
+    only = tmp_path / "only"
+    write_run(only, "door/vitas-no-cvae/seed1", "door", "vitas-no-cvae", 1, 0.5)
+    s = build(only, only / "a", reps=200, plots=False)
+    assert s["ablation_columns"] == {}

@@ -12,6 +12,9 @@ corrupt file is listed as skipped with the reason. It writes into OUT (default D
   that row and column (``vitas.experiments.paper_results``). A method-option grid (``vitas sweep
   --grid``) is laid out as the paper's Table VI: one axis -> rows tasks, columns its values; two
   axes -> per task, rows the first axis, columns the second.
+  Ablation columns (``vitas-no-tactile``, ``vitas k=1``, ...) beside plain ``vitas`` are also
+  laid out as the paper's Table V, under its column codes and with its numbers
+  (``vitas.experiments.tables.ablation_table``).
 * aggregates across tasks and seeds per column: mean, median, IQM with 95% stratified bootstrap
   intervals, and the probability of improvement of the reference (``vitas``) over every other
   column with its interval (``vitas.experiments.stats``);
@@ -59,8 +62,19 @@ from vitas.experiments.run_table import run_numbers, run_rows
 from vitas.experiments.stats import (
     DEFAULT_REPS,
     bootstrap_aggregates,
-    mean_std,
     probability_of_improvement_interval,
+)
+from vitas.experiments.tables import (
+    ablation_columns,
+    ablation_table,
+    bold,
+    cell_stats,
+    cell_text,
+    dash,
+    esc,
+    pct,
+    render,
+    row_cells,
 )
 from vitas.experiments.trial import ERROR_FILE, NOT_FIXED
 
@@ -283,17 +297,6 @@ def cells(rep: Report) -> tuple[list[str], list[str], dict[tuple[str, str], list
     return rows, cols, dict(grid)
 
 
-def cell_stats(runs: list[Run], score: str = "success") -> dict[str, Any] | None:
-    """mean, sample std, n, seeds and scores of ``score`` (a Run field) over the runs that have
-    it; None when none has it."""
-    runs = [r for r in runs if getattr(r, score) is not None]
-    if not runs:
-        return None
-    mean, std = mean_std([getattr(r, score) for r in runs])
-    return {"mean": mean, "std": std, "n": len(runs), "seeds": [r.seed for r in runs],
-            "scores": [getattr(r, score) for r in runs]}
-
-
 def paper_for(row_runs: list[Run]) -> PaperCell | None:
     r = row_runs[0]
     return paper_cell(r.task, r.method, r.overrides, r.config.get("method_kwargs") or {})
@@ -328,70 +331,15 @@ def aggregates(rep: Report, reps: int, seed: int, reference: str | None,
 # ---------------------------------------------------------------------------------------------
 # tables
 # ---------------------------------------------------------------------------------------------
-def _pct(x: float) -> str:
-    return f"{100 * x:.1f}"
-
-
-def _cell_text(st: dict[str, Any], tex: bool) -> tuple[str, str]:
-    pm = r" $\pm$ " if tex else " ± "
-    body = _pct(st["mean"]) + (pm + _pct(st["std"]) if st["std"] is not None else "")
-    return body, f" ({st['n']})"
-
-
-def _bold(text: str, tex: bool) -> str:
-    return (r"\textbf{" + text + "}") if tex else f"**{text}**"
-
-
-_TEX = str.maketrans({"\\": r"\textbackslash{}", "_": r"\_", "&": r"\&", "%": r"\%",
-                      "#": r"\#", "$": r"\$", "{": r"\{", "}": r"\}", "<": "$<$", ">": "$>$",
-                      "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"})
-
-
-def _esc(s: str, tex: bool) -> str:
-    return s.translate(_TEX) if tex else s.replace("|", "\\|")
-
-
-def _hits(runs: list[Run]) -> str:
-    return " / ".join(f"{r.first_hit / 1000:.0f}k" if r.first_hit is not None else "never"
-                      for r in runs if r.auc is not None)
-
-
-def _row_cells(keys: list[tuple[str, str]], grid: dict, tex: bool,
-               score: str = "success") -> list[str]:
-    """Cell texts of one table row (``keys`` = (row, column) per cell), the best mean bold; with
-    ``score="auc"`` each cell also lists its runs' first steps at THRESHOLD."""
-    stats = [cell_stats(grid[k], score) if k in grid else None for k in keys]
-    best = max((s["mean"] for s in stats if s), default=None)
-    out = []
-    for k, s in zip(keys, stats):
-        if s is None:
-            out.append("–" if not tex else "--")
-            continue
-        body, n = _cell_text(s, tex)
-        out.append((_bold(body, tex) if math.isclose(s["mean"], best) else body) + n
-                   + (f"; {_hits(grid[k])}" if score == "auc" else ""))
-    return out
-
-
 def _paper_row(keys: list[tuple[str, str]], grid: dict, tex: bool) -> tuple[str, list[str]] | None:
     found = [paper_for(grid[k]) if k in grid else None for k in keys]
     if not any(found):
         return None
     first = next(p for p in found if p)
     name = f"paper: {first.row}" + (" (proxy: another task)" if first.proxy else "")
-    texts = [f"{p.value:.1f} ({p.table.split(' (')[0]} {p.column})" if p else ("–" if not tex else "--")
+    texts = [f"{p.value:.1f} ({p.table.split(' (')[0]} {p.column})" if p else dash(tex)
              for p in found]
-    return _esc(name, tex), texts
-
-
-def _table(header: list[str], body: list[list[str]], tex: bool) -> list[str]:
-    if tex:
-        lines = [r"\begin{tabular}{l" + "c" * (len(header) - 1) + "}", r"\toprule",
-                 " & ".join(header) + r" \\", r"\midrule"]
-        lines += [" & ".join(r) + r" \\" for r in body]
-        return [*lines, r"\bottomrule", r"\end{tabular}", ""]
-    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
-    return lines + ["| " + " | ".join(r) + " |" for r in body] + [""]
+    return esc(name, tex), texts
 
 
 def flat_table(rep: Report, tex: bool, score: str = "success") -> list[str]:
@@ -400,11 +348,11 @@ def flat_table(rep: Report, tex: bool, score: str = "success") -> list[str]:
     body = []
     for row in rows:
         keys = [(row, c) for c in cols]
-        body.append([_esc(row, tex), *_row_cells(keys, grid, tex, score)])
+        body.append([esc(row, tex), *row_cells(keys, grid, tex, score)])
         pr = _paper_row(keys, grid, tex) if score == "success" else None
         if pr:
             body.append([pr[0], *pr[1]])
-    return _table(["task", *(_esc(c, tex) for c in cols)], body, tex)
+    return render(["task", *(esc(c, tex) for c in cols)], body, tex)
 
 
 def grid_tables(rep: Report, tex: bool) -> list[str]:
@@ -430,12 +378,12 @@ def grid_tables(rep: Report, tex: bool) -> list[str]:
         keys_of = {row: [(row, label_of.get((v,), "")) for v in vals[0]] for row in rows}
         body = []
         for row in rows:
-            body.append([_esc(row, tex), *_row_cells(keys_of[row], grid, tex)])
+            body.append([esc(row, tex), *row_cells(keys_of[row], grid, tex)])
             pr = _paper_row(keys_of[row], grid, tex)
             if pr:
                 body.append([pr[0], *pr[1]])
-        head = [_esc(f"{method}: {rep.axes[0]} =", tex), *(_fmt(v) for v in vals[0])]
-        return _table(head, body, tex)
+        head = [esc(f"{method}: {rep.axes[0]} =", tex), *(_fmt(v) for v in vals[0])]
+        return render(head, body, tex)
     a, b = rep.axes
     for row in rows:
         keys = {va: [(row, label_of.get((va, vb), "")) for vb in vals[1]] for va in vals[0]}
@@ -448,15 +396,15 @@ def grid_tables(rep: Report, tex: bool) -> list[str]:
             texts = []
             for k in keys[va]:
                 if k not in grid:
-                    texts.append("–" if not tex else "--")
+                    texts.appenddash(tex)
                     continue
                 s, p = cell_stats(grid[k]), paper_for(grid[k])
-                t, n = _cell_text(s, tex)
-                t = (_bold(t, tex) if math.isclose(s["mean"], best) else t) + n
+                t, n = cell_text(s, tex)
+                t = (bold(t, tex) if math.isclose(s["mean"], best) else t) + n
                 texts.append(t + (f" [paper {p.value:.1f}]" if p else ""))
             body.append([_fmt(va), *texts])
-        head = [_esc(f"{row}, {method}: {a} \\ {b} =", tex), *(_fmt(v) for v in vals[1])]
-        out += _table(head, body, tex)
+        head = [esc(f"{row}, {method}: {a} \\ {b} =", tex), *(_fmt(v) for v in vals[1])]
+        out += render(head, body, tex)
     return out
 
 
@@ -480,21 +428,21 @@ def small_n_note(grid: dict[tuple[str, str], list[Run]]) -> str | None:
 
 
 def _ci(v: list[float]) -> str:
-    return f"{_pct(v[0])} [{_pct(v[1])}, {_pct(v[2])}]"
+    return f"{pct(v[0])} [{pct(v[1])}, {pct(v[2])}]"
 
 
 def stats_tables(stats: dict[str, Any], reference: str | None, tex: bool) -> list[str]:
     agg = stats["aggregates"]
-    body = [[_esc(c, tex), str(a["tasks"]), str(a["runs"]), _ci(a["mean"]), _ci(a["median"]),
+    body = [[esc(c, tex), str(a["tasks"]), str(a["runs"]), _ci(a["mean"]), _ci(a["median"]),
              _ci(a["iqm"])] for c, a in agg.items()]
     head = ["method", "tasks", "runs", "mean [95% CI]", "median [95% CI]", "IQM [95% CI]"]
-    out = _table([_esc(h, tex) for h in head], body, tex)
+    out = render([esc(h, tex) for h in head], body, tex)
     if stats["poi"]:
         p = stats["poi"]
-        body = [[_esc(c, tex), str(v["tasks"]),
+        body = [[esc(c, tex), str(v["tasks"]),
                  f"{v['poi'][0]:.2f} [{v['poi'][1]:.2f}, {v['poi'][2]:.2f}]"] for c, v in p.items()]
         head = [f"P({reference} > method)", "tasks", "estimate [95% CI]"]
-        out += _table([_esc(h, tex) for h in head], body, tex)
+        out += render([esc(h, tex) for h in head], body, tex)
     return out
 
 
@@ -539,6 +487,12 @@ def build(root: Path, out: Path, reps: int = DEFAULT_REPS, seed: int = 0,
     if gt_md:
         md += ["Grid (laid out as the paper's Table VI):", "", *gt_md, "Every cell:", ""]
     md += flat_table(rep, False)
+    abl_md = ablation_table(rows, cols, grid, False)
+    if abl_md:
+        md += ["### Ablations (laid out as the paper's Table V)", "",
+               ("The ablation columns beside plain ViTaS (V), under the paper's Table V codes; "
+                "`paper:` rows: Table V's numbers (its V column is Table V's ViTaS run, not "
+                "Table I's)."), "", *abl_md]
     poi_text = (f" Probability of improvement: P({ref} > method), ties counting half, averaged "
                 "over the tasks both have; stratified independent bootstrap interval."
                 if ref else f" No column {reference!r}: no probability of improvement.")
@@ -559,6 +513,8 @@ def build(root: Path, out: Path, reps: int = DEFAULT_REPS, seed: int = 0,
             "success (`never`: not within the run); bold: the best mean of the row. The "
             "aggregates and P(improvement) below are of that mean training success."), ""]
     md += flat_table(rep, False, score="auc")
+    abl_speed = ablation_table(rows, cols, grid, False, score="auc")
+    md += ["Ablations (Table V columns):", "", *abl_speed] if abl_speed else []
     md += stats_tables(speed, ref, False) if speed["aggregates"] else ["(no curves)", ""]
     if curves or agg_fig:
         md += ["## Learning curves", "",
@@ -573,16 +529,17 @@ def build(root: Path, out: Path, reps: int = DEFAULT_REPS, seed: int = 0,
                ("One row per run folder: the final evaluation (eval.json) with its Wilson 95% "
                 "interval, the training success (metrics.jsonl, interpolated) at fractions of "
                 f"the run's total_steps and its maximum, the first step at >= {thr} training "
-                "success, the evaluated step."), "", *_table(*run_rows(ordered, thr), False)]
+                "success, the evaluated step."), "", *render(*run_rows(ordered, thr), False)]
     if rep.skipped:
         md += ["## Skipped run folders", ""]
         md += [f"- `{rel}`: {why}" for rel, why in rep.skipped] + [""]
     if rep.notes:
         md += ["## Notes", "", *(f"- {n}" for n in rep.notes), ""]
     tex = [f"% vitas report {root}: final success rate (%), mean $\\pm$ std over seeds (n)",
-           *gt_tex, *flat_table(rep, True), *(stats_tables(stats, ref, True) if rep.runs else []),
+           *gt_tex, *flat_table(rep, True), *ablation_table(rows, cols, grid, True),
+           *(stats_tables(stats, ref, True) if rep.runs else []),
            f"% learning speed: mean training success over the run (%), first step at >= {thr}",
-           *flat_table(rep, True, score="auc"),
+           *flat_table(rep, True, score="auc"), *ablation_table(rows, cols, grid, True, "auc"),
            *(stats_tables(speed, ref, True) if speed["aggregates"] else [])]
     atomic_write_text(out / "table.md", "\n".join(md))
     atomic_write_text(out / "table.tex", "\n".join(tex))
@@ -591,7 +548,8 @@ def build(root: Path, out: Path, reps: int = DEFAULT_REPS, seed: int = 0,
         "bootstrap": {"reps": reps, "seed": seed, "size": 0.95,
                       "min_runs_per_cell": min((len(v) for v in grid.values()), default=0),
                       "small_n_caution": caution},
-        "axes": rep.axes, "column_settings": rep.split, "rows": rows, "columns": cols,
+        "axes": rep.axes, "column_settings": rep.split,
+        "ablation_columns": dict(ablation_columns(cols, grid)), "rows": rows, "columns": cols,
         "cells": {row: {c: {**cell_stats(grid[(row, c)]),
                             "paper": (p.__dict__ if (p := paper_for(grid[(row, c)])) else None)}
                         for c in cols if (row, c) in grid} for row in rows},
