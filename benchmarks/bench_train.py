@@ -63,6 +63,7 @@ TASK = "insertion-easy"
 PRECISION = "auto"  # encoder compute precision of every vitas config here (--precision)
 THREADS = 2  # torch threads of every training run here (--threads)
 METHOD_OPTIONS: tuple[str, ...] = ()  # --method-options of the ViTaS training runs
+ENV_OPTIONS: tuple[str, ...] = ()  # --env-options of every training run (sections train, sb3)
 TRAIN_OPTIONS: dict[str, object] = {}  # --train-options of every training run (section train)
 ROWS: list[tuple[str, str, str]] = []  # (section, measurement, value)
 
@@ -113,7 +114,7 @@ def bench_train_cpu(
         method_options=METHOD_OPTIONS if method == "vitas" else (),
         total_steps=base.batch_size * iterations,
         checkpoint_every=10**9,
-        env_options=env_options,
+        env_options=(*ENV_OPTIONS, *env_options),
         **TRAIN_OPTIONS,
     )
     tr = Trainer(cfg, torch.device("cpu"))
@@ -131,7 +132,8 @@ def bench_train_cpu(
     roll = statistics.mean(r["perf/rollout_s"] for r in recs)
     upd = statistics.mean(r["perf/update_s"] for r in recs)
     opts = f" {' '.join(cfg.method_options)}" if cfg.method_options else ""
-    opts += f", env {' '.join(env_options)}" if env_options else ""
+    env = (*ENV_OPTIONS, *env_options)
+    opts += f", env {' '.join(env)}" if env else ""
     row(
         "train",
         f"cpu preset, method {method}{opts} ({cfg.num_envs}x{cfg.num_steps}, mb "
@@ -522,15 +524,19 @@ def main(argv: list[str] | None = None) -> int:
         "--train-options", nargs="*", default=[], metavar="K=V",
         help="TrainConfig fields of the training runs (section train), e.g. minibatch_size=64",
     )
+    p.add_argument(
+        "--env-options", nargs="*", default=[], metavar="K=V",
+        help="task options of the training runs (sections train, sb3), e.g. tactile_size=32",
+    )
     p.add_argument("--markdown", default=None, help="write the table to this file")
     p.add_argument(
         "--precision", default="auto", help="encoder precision of our runs: auto | fp32 | bf16"
     )
     add_machine_args(p)
     args = p.parse_args(argv)
-    global PRECISION, THREADS, METHOD_OPTIONS
+    global PRECISION, THREADS, METHOD_OPTIONS, ENV_OPTIONS
     PRECISION, THREADS = args.precision, args.threads
-    METHOD_OPTIONS = tuple(args.method_options)
+    METHOD_OPTIONS, ENV_OPTIONS = tuple(args.method_options), tuple(args.env_options)
     TRAIN_OPTIONS.update(parse_kv(args.train_options, "--train-options"))
     torch.set_num_threads(args.threads)
     machine = machine_line(yardstick=not args.no_yardstick, precision=args.precision)

@@ -119,6 +119,40 @@ def test_real16_option():
         env.close()
 
 
+def test_tactile_size_coarser_taxels_read_the_same_forces():
+    """insertion-easy's 16x16 pads (its default) against tactile_size=32 on the same episode: the
+    physics and the camera are identical (the taxel grid is the sensor's, not the contact
+    geometry), each channel's total force over a pad is the same (the reader spreads the pad's
+    net force over its taxels), and a 16x16 taxel reads about the sum of the 2x2 32x32 taxels
+    on its patch (the depth weights come from different meshes: within 20% of the peak)."""
+    a, b = E.make("insertion-easy"), E.make("insertion-easy", tactile_size=32)
+    try:
+        assert a.observation_space["tactile"].shape == (6, 16, 16)
+        assert b.observation_space["tactile"].shape == (6, 32, 32)
+        oa, _ = a.reset(seed=3)
+        ob, _ = b.reset(seed=3)
+        rng = np.random.default_rng(0)
+        for _ in range(20):
+            act = rng.uniform(-1, 1, 3).astype(np.float32)
+            oa, *_ = a.step(act)
+            ob, *_ = b.step(act)
+        np.testing.assert_array_equal(oa["proprio"], ob["proprio"])
+        np.testing.assert_array_equal(oa["rgb"], ob["rgb"])
+        ra = a.unwrapped.reader.read_raw(a.unwrapped.data)
+        rb = b.unwrapped.reader.read_raw(b.unwrapped.data)
+        assert ra[0].sum() > 1.0 and ra[3].sum() > 1.0  # both pads hold the peg (newtons)
+        np.testing.assert_allclose(ra.reshape(6, -1).sum(1), rb.reshape(6, -1).sum(1),
+                                   rtol=1e-4, atol=1e-5)
+        pooled = rb.reshape(6, 16, 2, 16, 2).sum((2, 4))
+        assert np.abs(pooled - ra).max() < 0.2 * np.abs(ra).max()
+        # the noise unit is a firm grasp's reading per taxel: 4x the force on a 4x larger taxel
+        scale = a.unwrapped.reader.reference_force[0, 0, 0] / b.unwrapped.reader.reference_force[0, 0, 0]
+        assert scale == pytest.approx(4.0)
+    finally:
+        a.close()
+        b.close()
+
+
 def test_noisy_variant_is_noisy_and_seeded():
     a = E.make("insertion-classic", noise=0.3, render_camera=False)
     b = E.make("insertion-classic", render_camera=False)
@@ -146,6 +180,9 @@ def test_noisy_variant_is_noisy_and_seeded():
         ("clearance", -0.001),
         ("max_episode_steps", 0),
         ("render_camera", "yes"),
+        ("tactile_size", 2),
+        ("tactile_size", 16.5),
+        ("tactile_size", True),
     ],
 )
 def test_bad_options(option, value):

@@ -351,6 +351,7 @@ EASY_TODAY = {
     "max_episode_steps": 120,
     "peg_shapes": ("box",),
     "tactile_model": "pad32",
+    "tactile_size": 16,  # 32 until 2026-12-22 (the main job's touch, docs/training.md)
     "holder_range": 0.015,
     "clearance": 0.004,
     "start_height": 0.02,
@@ -363,6 +364,7 @@ CLASSIC_TODAY = {
     "max_episode_steps": 300,
     "peg_shapes": "all",
     "tactile_model": "pad32",
+    "tactile_size": 32,
     "holder_range": 0.05,
     "clearance": 0.0015,
     "start_height": 0.05,

@@ -101,7 +101,29 @@ def test_pinned_options_are_the_recorded_values_whose_default_changed():
     assert pinned_options("insertion-easy", old) == {"image_size": 64, "noise": 0.05}
     assert pinned_options("insertion-easy", old, given={"noise": 0.1}) == {"image_size": 64}
     assert pinned_options("insertion-easy", old, given=["image_size", "noise"]) == {}
+    # an option added since (insertion-easy's tactile_size, 2026-12-22): a record without it is
+    # read with the value the task declares for older runs (32), which differs from today's 16
+    before = {k: v for k, v in now.items() if k != "tactile_size"}
+    assert pinned_options("insertion-easy", before) == {"tactile_size": 32}
+    assert pinned_options("insertion-easy", before, given={"tactile_size": 16}) == {}
+    assert pinned_options("insertion-classic", {}) == {}  # its default is the old value
     gone = {**now, "retired_option": 3}
     assert pinned_options("insertion-easy", gone) == {"retired_option": 3}
     with pytest.raises(ValueError, match="retired_option"):
         make("insertion-easy", **pinned_options("insertion-easy", gone))
+
+
+def test_added_options_must_be_task_options_and_old_runs_without_a_record_get_them():
+    from vitas.envs.registry import register_task, task_info, unregister_task
+    from vitas.rl.config import pin_task_options
+
+    with pytest.raises(ValueError, match="added options"):
+        register_task("tmp-task", "m:f", {"a": 1}, "", "mujoco", added={"b": 2})
+    unregister_task("tmp-task")
+    assert task_info("insertion-easy").added == {"tactile_size": 32}
+    # a run folder from before 2026-12-21 has no option record: camera from its spec, touch 32
+    cfg = pin_task_options({"task": "insertion-easy", "env_options": []}, {"rgb": [4, 64, 64, 3]})
+    assert cfg["env_options"] == ["image_size=64", "tactile_size=32"]
+    cfg = pin_task_options({"task": "insertion-easy", "env_options": ["tactile_size=16"]},
+                           {"rgb": [4, 32, 32, 3]})
+    assert cfg["env_options"] == ["tactile_size=16", "image_size=32"]

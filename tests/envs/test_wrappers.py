@@ -178,7 +178,7 @@ def test_observation_noise_on_touch_is_relative_to_a_firm_grasp():
     real = make_env("insertion-easy", frame_stack=1, noise=0.3, render_camera=False)
     try:
         scale = real.get_wrapper_attr("tactile_scale")
-        area = 4 * 0.012 * 0.014 / 1024  # the insertion pads: 24 x 28 mm, 32 x 32 taxels
+        area = 4 * 0.012 * 0.014 / 256  # the insertion pads: 24 x 28 mm, insertion-easy 16 x 16 taxels
         assert scale == pytest.approx(float(np.log1p(20e3 * area)), rel=1e-5)
     finally:
         real.close()
@@ -197,7 +197,7 @@ def test_make_env_insertion_and_vector_thunks():
     try:
         obs, _ = env.reset(seed=1)
         assert obs["rgb"].shape == (4, 32, 32, 3)  # insertion-easy: 32x32 camera
-        assert obs["tactile"].shape == (4, 6, 32, 32)
+        assert obs["tactile"].shape == (4, 6, 16, 16)  # and 16x16 pads (32x32 before 2026-12-22)
         assert obs["proprio"].shape == (4, 4)
         assert env.get_wrapper_attr("tactile_channels") == 3
     finally:
@@ -209,7 +209,7 @@ def test_make_env_insertion_and_vector_thunks():
     vec = gym.vector.SyncVectorEnv([thunk, thunk])
     try:
         obs, _info = vec.reset(seed=[1, 2])
-        assert obs["tactile"].shape == (2, 2, 6, 32, 32)
+        assert obs["tactile"].shape == (2, 2, 6, 16, 16)
         obs, *_ = vec.step(np.zeros((2, 3), np.float32))
         assert obs["proprio"].shape == (2, 2, 4)
     finally:

@@ -153,6 +153,16 @@ def test_a_changed_task_default_is_caught_and_can_be_pinned(tmp_path, capsys):
     assert main(dry(pinned)) == 0, capsys.readouterr().err
     assert main(dry(sweep_args(tmp_path, "--env-options", "image_size=64", "noise=0.1", *TINY))) == 2
     assert "task option insertion-easy.noise: recorded 0.0, now 0.1" in capsys.readouterr().err
+    # a record from before 2026-12-22 has no tactile_size: insertion-easy declares that such
+    # runs had 32 (its default is 16 now), so the record is read as 32, not skipped
+    rec["task_options"]["insertion-easy"]["image_size"] = 32
+    del rec["task_options"]["insertion-easy"]["tactile_size"]
+    (tmp_path / "sweep.json").write_text(json.dumps(rec))
+    assert main(dry(sweep_args(tmp_path, *TINY))) == 2
+    assert ("task option insertion-easy.tactile_size: recorded 32, now 16 (pass --env-options "
+            "tactile_size=32 to keep the grid)") in capsys.readouterr().err
+    assert main(dry(sweep_args(tmp_path, "--env-options", "tactile_size=32", *TINY))) == 0
+    capsys.readouterr()
     # a record from before 2026-12-21 (no task_options) is still compared by its given options
     del rec["task_options"]
     (tmp_path / "sweep.json").write_text(json.dumps(rec))

@@ -35,7 +35,9 @@ above the holder top.
 Observation: rgb [image_size, image_size, 3] uint8 from the fixed camera "cam" (64x64 by
 default, 32x32 for insertion-easy; no anti-aliasing, no shadows, one light; pads' reference
 geoms and sites hidden); tactile
-[2*C, Ht, Wt] float32 (pad32: [6, 32, 32]; real16: [2, 16, 16]); proprio [4] float32 =
+[2*C, Ht, Wt] float32 (pad32: [6, S, S] with S = ``tactile_size`` taxels per side, 32 by default,
+16 for insertion-easy: the same pad area in coarser taxels, each reading the force on its larger
+patch; real16: [2, 16, 16], its own grid whatever ``tactile_size`` says); proprio [4] float32 =
 (gripper x, y, z in metres, finger gap in metres).
 """
 
@@ -126,6 +128,10 @@ def _validate(options: dict[str, Any]) -> dict[str, Any]:
     o["peg_shapes"] = shapes
     if o["tactile_model"] not in SENSOR_MODELS:
         raise bad("tactile_model", f"one of {SENSOR_MODELS}")
+    ts = o["tactile_size"]
+    if isinstance(ts, bool) or not isinstance(ts, (int, np.integer)) or not 4 <= int(ts) <= 64:
+        raise bad("tactile_size", "an int in [4, 64] (taxels per pad side)")
+    o["tactile_size"] = int(ts)
     for name, lo, hi in (
         ("holder_range", 0.0, 0.08),
         ("clearance", 0.0003, 0.01),
@@ -157,6 +163,7 @@ class InsertionEnv(gym.Env):
         max_episode_steps: int = 300,
         peg_shapes: tuple[str, ...] = PEG_SHAPES,
         tactile_model: str = "pad32",
+        tactile_size: int = 32,
         holder_range: float = 0.05,
         clearance: float = 0.0015,
         start_height: float = 0.05,
@@ -181,7 +188,7 @@ class InsertionEnv(gym.Env):
                 (0, 0, 0),
                 _mat2quat(np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]])),
                 PAD_HALF,
-                (32, 32),
+                (tactile_size, tactile_size),
                 tactile_model,
             ),
             PadConfig(
@@ -190,7 +197,7 @@ class InsertionEnv(gym.Env):
                 (0, 0, 0),
                 _mat2quat(np.array([[-1, 0, 0], [0, 0, 1], [0, 1, 0]])),
                 PAD_HALF,
-                (32, 32),
+                (tactile_size, tactile_size),
                 tactile_model,
             ),
         ]
@@ -586,6 +593,7 @@ def make_insertion(**options: Any) -> gym.Env:
         max_episode_steps=int(o["max_episode_steps"]),
         peg_shapes=o["peg_shapes"],
         tactile_model=o["tactile_model"],
+        tactile_size=o["tactile_size"],
         holder_range=o["holder_range"],
         clearance=o["clearance"],
         start_height=o["start_height"],
@@ -604,6 +612,7 @@ _DEFAULTS: dict[str, Any] = {
     "max_episode_steps": 300,
     "peg_shapes": "all",
     "tactile_model": "pad32",
+    "tactile_size": 32,
     "holder_range": 0.05,
     "clearance": 0.0015,
     "start_height": 0.05,
@@ -616,6 +625,7 @@ register_task(
     "classic peg insertion (our design): 4 peg shapes, 1 cm delta actions, +10 success bonus, "
     "two 32x32x3 finger pads, 300 steps",
     "mujoco",
+    added={"tactile_size": 32},
 )
 register_task(
     "insertion-easy",
@@ -630,8 +640,12 @@ register_task(
         # 32x32 camera (since 2026-12-21): half the main job's update cost at the 64x64 runs'
         # sample efficiency (docs/training.md); image_size=64 restores the earlier task
         "image_size": 32,
+        # 16x16 taxels per pad (since 2026-12-22): the tactile encoder was half of the float32
+        # update at 32x32 (docs/benchmarks.md); tactile_size=32 restores the earlier task
+        "tactile_size": 16,
     },
     "easier insertion for CPU demos: box peg only, 4 mm clearance, holder +-1.5 cm, 120 steps, "
-    "32x32 camera",
+    "32x32 camera, two 16x16x3 finger pads",
     "mujoco",
+    added={"tactile_size": 32},  # runs recorded before 2026-12-22 had 32x32 pads
 )

@@ -28,6 +28,9 @@ class TaskInfo:
     family: str = ""  # "mujoco" | "robosuite" | "hand"
     expert: str | None = None  # "package.module:Factory" of the scripted expert, or None
     expert_max_steps: int | None = None  # the expert's episode budget (collection), with expert
+    # options added after runs were recorded, with the value that runs recorded without the
+    # option ran with (where it differs from today's default, those runs are rebuilt with it)
+    added: dict[str, Any] = field(default_factory=dict)
 
     def load_factory(self) -> Callable[..., gym.Env]:
         return _load(self.factory)
@@ -56,12 +59,19 @@ def register_task(
     family: str,
     expert: str | None = None,
     expert_max_steps: int | None = None,
+    added: dict[str, Any] | None = None,
 ) -> None:
     """Register a task under ``name`` (and as the gymnasium id ``vitas/<name>-v0``).
 
     ``expert`` ("module:Factory") declares the task's scripted expert, ``expert_max_steps`` its
-    episode budget (an int >= 1, required with an expert, not allowed without one).
+    episode budget (an int >= 1, required with an expert, not allowed without one). ``added``:
+    options added to the task after runs were recorded, {option: the value those runs had}
+    (each must be an option in ``defaults``); a run record without the option is read as
+    having that value (``legacy_options``).
     """
+    unknown = sorted(set(added or {}) - set(defaults))
+    if unknown:
+        raise ValueError(f"task {name!r}: added options {unknown} are not in its defaults")
     for ref, what in ((factory, "factory"), (expert, "expert")):
         if ref is not None and (not isinstance(ref, str) or ref.count(":") != 1):
             raise ValueError(f"{what}={ref!r} is invalid; allowed: 'package.module:name'")
@@ -77,7 +87,8 @@ def register_task(
             "allowed: an integer >= 1 (required with an expert)"
         )
     _TASKS[name] = TaskInfo(
-        name, factory, dict(defaults), description, family, expert, expert_max_steps
+        name, factory, dict(defaults), description, family, expert, expert_max_steps,
+        dict(added or {}),
     )
     gym_id = f"vitas/{name}-v0"
     if gym_id not in gym.registry:
@@ -176,7 +187,16 @@ def pinned_options(task: str, recorded: dict[str, Any], given: Any = ()) -> dict
     (``vitas.rl.config.pin_task_options``) and by ``vitas eval-il``."""
     now = recorded_options(task)
     missing = object()
+    recorded = legacy_options(task, recorded)
     return {k: v for k, v in recorded.items() if k not in given and now.get(k, missing) != v}
+
+
+def legacy_options(task: str, recorded: dict[str, Any]) -> dict[str, Any]:
+    """A run's option record completed with the options added to the task since it was
+    written (``register_task(added=...)``), each with the value such runs had: e.g. a record of
+    insertion-easy from before 2026-12-22 has no ``tactile_size``, and those runs had 32."""
+    added = json.loads(json.dumps(task_info(task).added))
+    return {**{k: v for k, v in added.items() if k not in recorded}, **recorded}
 
 
 def make(task: str, **options: Any) -> gym.Env:

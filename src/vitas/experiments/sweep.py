@@ -50,7 +50,7 @@ import torch
 
 from vitas.checkpoint import atomic_write_text
 from vitas.config import EXIT_INTERRUPTED, format_value, parse_kv, parse_value, run_command
-from vitas.envs.registry import recorded_options, task_info
+from vitas.envs.registry import legacy_options, recorded_options, task_info
 from vitas.envs.vector import make_vector_env, task_env_fns
 from vitas.experiments.trial import (
     ERROR_FILE,
@@ -274,8 +274,10 @@ def check_record(sweep: Sweep) -> dict[str, Any] | None:
             fixed_new.pop("env_options", None)
         diff = list(dict.fromkeys(_diff(fixed_old, fixed_new)))
         for task, opts in task_options(sweep).items():
-            # an option added to the task since is not compared (its default is what ran)
-            for k, a in sorted((old.get(task) or {}).items()):
+            # an option added to the task since: what ran is the value the task declares for
+            # such records (register_task(added=...)), else its default (not compared)
+            rec_opts = legacy_options(task, old[task]) if old.get(task) else {}
+            for k, a in sorted(rec_opts.items()):
                 if k not in opts:
                     diff.append(f"task option {task}.{k}={a!r} is recorded and no longer exists")
                 elif opts[k] != a:

@@ -288,14 +288,19 @@ def pin_task_options(
     changed since is added to ``env_options``; options given explicitly stay as they are, and
     unchanged defaults are not repeated (so a run's env_options still say what was chosen).
     Runs recorded before then have no record: their camera size is pinned from the
-    checkpoint's observation spec (``pin_image_size``), the one default that has changed.
+    checkpoint's observation spec (``pin_image_size``), and each option added to the task since
+    with the value the task declares for older runs (``vitas.envs.registry.legacy_options``:
+    insertion-easy's ``tactile_size=32`` before 2026-12-22).
     The result has no ``task_options`` key (it is a run-folder record, not a TrainConfig field).
     """
     if recorded is None:
         recorded = config.get("task_options")
     config = {k: v for k, v in config.items() if k != "task_options"}
     if not isinstance(recorded, dict):
-        return pin_image_size(config, spec)
+        # no record: the camera from the spec, and the options added to the task since (such
+        # runs predate them all) with the value the task declares for them
+        config = pin_image_size(config, spec)
+        recorded = {}
     given = parse_kv(config.get("env_options") or [], "env_options")
     pins = [f"{k}={format_value(v)}" for k, v in pinned_options(str(config["task"]), recorded, given).items()]
     if not pins:
