@@ -293,10 +293,11 @@ def test_pin_task_options_rebuilds_the_task_a_run_recorded():
     # the record can come from a checkpoint's meta instead of the config
     assert pin_task_options({"task": "insertion-easy"}, None, {**now, "image_size": 64}) == {
         "task": "insertion-easy", "env_options": ["image_size=64"]}
-    # no record (runs from before): the spec's camera size, as pin_image_size
+    # no record (runs from before): the spec's camera size, as pin_image_size, and the 32x32
+    # pads that runs had before tactile_size existed (the task declares it)
     spec = {"rgb": [4, 64, 64, 3]}
     assert pin_task_options({"task": "insertion-easy", "env_options": []}, spec)["env_options"] == [
-        "image_size=64"]
+        "image_size=64", "tactile_size=32"]
 
 
 def test_format_value_reads_back_as_the_value():
