@@ -127,3 +127,14 @@ def test_added_options_must_be_task_options_and_old_runs_without_a_record_get_th
     cfg = pin_task_options({"task": "insertion-easy", "env_options": ["tactile_size=16"]},
                            {"rgb": [4, 32, 32, 3]})
     assert cfg["env_options"] == ["tactile_size=16", "image_size=32"]
+    # where the checkpoint's spec has the touch, its grid is pinned from it (as the camera)
+    spec = {"rgb": [4, 32, 32, 3], "tactile": [4, 6, 16, 16]}
+    cfg = pin_task_options({"task": "insertion-easy", "env_options": []}, spec)
+    assert cfg["env_options"] == ["image_size=32", "tactile_size=16"]
+    spec = {"rgb": [4, 64, 64, 3], "tactile": [4, 6, 32, 32]}
+    assert pin_task_options({"task": "insertion-easy"}, spec)["env_options"] == [
+        "image_size=64", "tactile_size=32"]
+    # a task without the option is left alone
+    spec = {"rgb": [4, 64, 64, 3], "tactile": [4, 6, 32, 32]}
+    assert pin_task_options({"task": "insertion", "env_options": []}, spec)["env_options"] == [
+        "image_size=64"]

@@ -275,6 +275,23 @@ def pin_image_size(config: dict[str, Any], spec: dict[str, Any] | None) -> dict[
     return {**config, "env_options": [*opts, f"image_size={int(rgb[1])}"]}
 
 
+def pin_tactile_size(config: dict[str, Any], spec: dict[str, Any] | None) -> dict[str, Any]:
+    """As ``pin_image_size`` for the taxel grid: ``tactile_size`` from the checkpoint's spec
+    (``spec["tactile"]`` = [F, P*C, H, W]) where the task has that option and the run's options
+    do not name it (insertion-easy's pads went from 32x32 to 16x16 on 2026-12-22)."""
+    from vitas.envs.registry import task_info
+
+    tac = (spec or {}).get("tactile")
+    opts = list(config.get("env_options") or [])
+    try:
+        has = "tactile_size" in task_info(str(config.get("task"))).defaults
+    except ValueError:  # an unknown task fails later, with its own message
+        has = False
+    if not tac or not has or any(str(o).split("=", 1)[0].strip() == "tactile_size" for o in opts):
+        return config
+    return {**config, "env_options": [*opts, f"tactile_size={int(tac[2])}"]}
+
+
 def pin_task_options(
     config: dict[str, Any], spec: dict[str, Any] | None = None,
     recorded: dict[str, Any] | None = None,
@@ -287,19 +304,19 @@ def pin_task_options(
     ``config["task_options"]``. Each recorded option that was not given and whose default has
     changed since is added to ``env_options``; options given explicitly stay as they are, and
     unchanged defaults are not repeated (so a run's env_options still say what was chosen).
-    Runs recorded before then have no record: their camera size is pinned from the
-    checkpoint's observation spec (``pin_image_size``), and each option added to the task since
-    with the value the task declares for older runs (``vitas.envs.registry.legacy_options``:
-    insertion-easy's ``tactile_size=32`` before 2026-12-22).
+    Runs recorded before then have no record: their camera size and taxel grid are pinned from
+    the checkpoint's observation spec (``pin_image_size``, ``pin_tactile_size``), and any other
+    option added to the task since with the value the task declares for older runs
+    (``vitas.envs.registry.legacy_options``; insertion-easy's is ``tactile_size=32``).
     The result has no ``task_options`` key (it is a run-folder record, not a TrainConfig field).
     """
     if recorded is None:
         recorded = config.get("task_options")
     config = {k: v for k, v in config.items() if k != "task_options"}
     if not isinstance(recorded, dict):
-        # no record: the camera from the spec, and the options added to the task since (such
-        # runs predate them all) with the value the task declares for them
-        config = pin_image_size(config, spec)
+        # no record: the camera and the taxel grid from the spec, and the other options added
+        # to the task since (such runs predate them all) with the value the task declares
+        config = pin_tactile_size(pin_image_size(config, spec), spec)
         recorded = {}
     given = parse_kv(config.get("env_options") or [], "env_options")
     pins = [f"{k}={format_value(v)}" for k, v in pinned_options(str(config["task"]), recorded, given).items()]
