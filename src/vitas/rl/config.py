@@ -27,7 +27,7 @@ from vitas.config import (
     parse_cli,
     parse_kv,
 )
-from vitas.envs.registry import pinned_options
+from vitas.envs.registry import pinned_options, task_info
 from vitas.methods.registry import pinned_method_options, preset_options, preset_train_options
 from vitas.spec import ObsSpec
 
@@ -279,8 +279,6 @@ def pin_tactile_size(config: dict[str, Any], spec: dict[str, Any] | None) -> dic
     """As ``pin_image_size`` for the taxel grid: ``tactile_size`` from the checkpoint's spec
     (``spec["tactile"]`` = [F, P*C, H, W]) where the task has that option and the run's options
     do not name it (insertion-easy's pads went from 32x32 to 16x16 on 2026-12-22)."""
-    from vitas.envs.registry import task_info
-
     tac = (spec or {}).get("tactile")
     opts = list(config.get("env_options") or [])
     try:
